@@ -21,6 +21,7 @@ import importlib
 import json
 import os
 import re
+import shutil
 import sys
 import tempfile
 import time
@@ -32,6 +33,9 @@ from typing import Any
 
 HERE = Path(__file__).resolve().parent
 TEMPORARY_REPO_MODULE = "stretch_transfer_batch"
+# Folders this run made (the temporary extension repository), removed before it exits: a
+# technical director runs thousands of these.
+_temporary_folders: list[Path] = []
 PROGRAM = "stretch-transfer batch"
 
 EXIT_OK = 0
@@ -308,6 +312,7 @@ def load_api(bpy) -> Any:
             if module_name in sys.modules:
                 return importlib.import_module(f"{module_name}.api")
     repo_dir = Path(tempfile.mkdtemp(prefix="stretch-transfer-batch-"))
+    _temporary_folders.append(repo_dir)
     (repo_dir / ident).symlink_to(HERE, target_is_directory=True)
     bpy.context.preferences.extensions.repos.new(
         name="Stretch Transfer batch", module=TEMPORARY_REPO_MODULE, custom_directory=str(repo_dir)
@@ -720,6 +725,12 @@ def main() -> None:
     code = run(sys.argv, inside_blender)
     sys.stdout.flush()
     sys.stderr.flush()
+    if not inside_blender:  # Blender's shutdown, skipped below, would remove its session folder
+        session = Path(sys.modules["bpy"].app.tempdir) if "bpy" in sys.modules else None
+        if session is not None and session.name.startswith("blender_"):
+            _temporary_folders.append(session)
+    while _temporary_folders:  # the extension stays loaded; only its link is removed
+        shutil.rmtree(_temporary_folders.pop(), ignore_errors=True)
     if inside_blender:
         sys.exit(code)
     # The bpy module (4.2) can crash in Python's shutdown once add-on properties with Python

@@ -47,6 +47,9 @@ EXTENSION_ID = "stretch_transfer"
 
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+if str(ROOT / "scripts") not in sys.path:  # also loaded by path, from the tests
+    sys.path.insert(0, str(ROOT / "scripts"))
+import temporary_folders  # noqa: E402
 
 # Colours (linear RGB) of the panels: inputs in greys and blue, the result stands out.
 SOURCE_COLOUR = (0.30, 0.32, 0.36)
@@ -72,7 +75,8 @@ class Panel:
 def import_bpy():
     """bpy with Blender's user folder in a temporary directory (nothing under ~/.config)."""
     if "bpy" not in sys.modules:
-        os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="st-pictures-"))
+        if "BLENDER_USER_RESOURCES" not in os.environ:
+            os.environ["BLENDER_USER_RESOURCES"] = str(temporary_folders.make("st-pictures-"))
     return importlib.import_module("bpy")
 
 
@@ -646,7 +650,7 @@ def picture_panel(folder: Path) -> Path | None:
     repo_module = "stretch_transfer_pictures"
     module_name = f"bl_ext.{repo_module}.{EXTENSION_ID}"
     if module_name not in sys.modules:
-        repo_dir = Path(tempfile.mkdtemp(prefix="st-pictures-repo-"))
+        repo_dir = temporary_folders.make("st-pictures-repo-")
         (repo_dir / EXTENSION_ID).symlink_to(ROOT, target_is_directory=True)
         bpy.context.preferences.extensions.repos.new(
             name="pictures", module=repo_module, custom_directory=str(repo_dir)
@@ -718,6 +722,7 @@ if __name__ == "__main__":
     code = main()
     sys.stdout.flush()
     sys.stderr.flush()
+    temporary_folders.remove_all()
     # Skip Python's shutdown, where the bpy 4.2 module segfaults once a property with a Python
     # callback was registered (the extension's are); see scripts/run_pytest.py.
     os._exit(code)

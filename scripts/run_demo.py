@@ -25,13 +25,17 @@ import importlib
 import json
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 EXTENSION_ID = "stretch_transfer"
 DEMO_REPO_MODULE = "stretch_transfer_demo"
+
+# ``blender --python`` does not put this folder on the path.
+if str(ROOT / "scripts") not in sys.path:
+    sys.path.insert(0, str(ROOT / "scripts"))
+import temporary_folders  # noqa: E402
 
 
 def parse_arguments(argv: list[str]) -> argparse.Namespace:
@@ -51,7 +55,8 @@ def script_arguments() -> list[str]:
 def import_bpy():
     """bpy, with Blender's user folder in a temporary directory when we start it ourselves."""
     if "bpy" not in sys.modules:
-        os.environ.setdefault("BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="st-demo-"))
+        if "BLENDER_USER_RESOURCES" not in os.environ:
+            os.environ["BLENDER_USER_RESOURCES"] = str(temporary_folders.make("st-demo-"))
     import bpy
 
     return bpy
@@ -65,7 +70,7 @@ def enable_extension(bpy):
                 return importlib.import_module(f"{name}.api")
     import addon_utils
 
-    repo_dir = Path(tempfile.mkdtemp(prefix="st-demo-repo-"))
+    repo_dir = temporary_folders.make("st-demo-repo-")
     (repo_dir / EXTENSION_ID).symlink_to(ROOT, target_is_directory=True)
     bpy.context.preferences.extensions.repos.new(
         name="Stretch Transfer demo", module=DEMO_REPO_MODULE, custom_directory=str(repo_dir)
@@ -317,6 +322,7 @@ if __name__ == "__main__":
     code = main()
     sys.stdout.flush()
     sys.stderr.flush()
+    temporary_folders.remove_all()
     if sys.modules["bpy"].app.binary_path == "":
         # The bpy module: leave without Python's shutdown, where bpy 4.2 can crash
         # (see scripts/run_pytest.py).

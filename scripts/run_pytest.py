@@ -20,17 +20,18 @@ from __future__ import annotations
 
 import os
 import sys
-import tempfile
 
 import pytest
+import temporary_folders
 
 
 def main() -> None:
     """Run pytest with this script's arguments; exit with its code, without interpreter teardown."""
-    os.environ.setdefault(
-        "BLENDER_USER_RESOURCES", tempfile.mkdtemp(prefix="stretch-transfer-pytest-user-")
-    )
+    if "BLENDER_USER_RESOURCES" not in os.environ:
+        folder = temporary_folders.make("stretch-transfer-pytest-user-")
+        os.environ["BLENDER_USER_RESOURCES"] = str(folder)
     code = int(pytest.main(sys.argv[1:]))
+    temporary_folders.remove_all()
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)

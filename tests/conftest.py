@@ -9,6 +9,7 @@ folder, so nothing is written to ~/.config/blender.
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -45,6 +46,14 @@ def ict_face() -> dict:
 
 
 _USER_DIR = None
+_TEMPORARY_FOLDERS: list[Path] = []  # removed when the session ends (see pytest_sessionfinish)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    # Blender unpacks the bundled SciPy wheels (about 120 MB) into the fresh user folder;
+    # scripts/run_pytest.py leaves with os._exit, so nothing else would remove it.
+    while _TEMPORARY_FOLDERS:
+        shutil.rmtree(_TEMPORARY_FOLDERS.pop(), ignore_errors=True)
 
 
 def _import_bpy():
@@ -52,6 +61,7 @@ def _import_bpy():
     global _USER_DIR
     if "bpy" not in sys.modules:
         _USER_DIR = tempfile.mkdtemp(prefix="stretch-transfer-user-")
+        _TEMPORARY_FOLDERS.append(Path(_USER_DIR))
         os.environ["BLENDER_USER_RESOURCES"] = _USER_DIR
     try:
         import bpy
@@ -69,6 +79,7 @@ def bpy_module():
     module_name = f"bl_ext.{TEST_REPO_MODULE}.{EXTENSION_ID}"
     if module_name not in sys.modules:
         repo_dir = Path(tempfile.mkdtemp(prefix="stretch-transfer-repo-"))
+        _TEMPORARY_FOLDERS.append(repo_dir)
         (repo_dir / EXTENSION_ID).symlink_to(ROOT, target_is_directory=True)
         bpy.context.preferences.extensions.repos.new(
             name="stretch transfer tests",

@@ -84,17 +84,23 @@ def scene_file(bpy_module, tmp_path_factory) -> Path:
 # -- running and reading --------------------------------------------------------------------------
 
 
-def run_batch(*arguments, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    """``python batch.py ARGUMENTS`` with the bpy module, in a fresh user folder."""
-    env = {**os.environ, "BLENDER_USER_RESOURCES": tempfile.mkdtemp(prefix="st-batch-user-")}
-    return subprocess.run(
-        [sys.executable, str(BATCH), *map(str, arguments)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        env=env,
-        cwd=cwd,
-    )
+def run_batch(
+    *arguments, cwd: Path | None = None, tmpdir: Path | None = None
+) -> subprocess.CompletedProcess:
+    """``python batch.py ARGUMENTS`` with the bpy module, in a fresh user folder (and with
+    ``tmpdir`` as the system's temporary folder, when given)."""
+    with tempfile.TemporaryDirectory(prefix="st-batch-user-") as user:
+        env = {**os.environ, "BLENDER_USER_RESOURCES": user}
+        if tmpdir is not None:
+            env["TMPDIR"] = str(tmpdir)
+        return subprocess.run(
+            [sys.executable, str(BATCH), *map(str, arguments)],
+            capture_output=True,
+            text=True,
+            timeout=600,
+            env=env,
+            cwd=cwd,
+        )
 
 
 def error_lines(result: subprocess.CompletedProcess) -> list[str]:
@@ -287,10 +293,11 @@ def test_the_blender_form_reads_arguments_after_the_double_dash(scene_file, tmp_
     driver = tmp_path / "as_blender.py"
     driver.write_text(
         f"""
-import json, os, runpy, sys, tempfile
+import json, os, runpy, sys
 from pathlib import Path
 import bpy, addon_utils
-repo = Path(tempfile.mkdtemp())
+repo = Path({str(tmp_path / "repo")!r})
+repo.mkdir()
 (repo / "stretch_transfer").symlink_to({str(ROOT)!r}, target_is_directory=True)
 bpy.context.preferences.extensions.repos.new(
     name="installed", module="user_installed", custom_directory=str(repo))
@@ -309,7 +316,8 @@ print("RESULT", json.dumps({{"code": code, "repos": repos}}), flush=True)
 os._exit(0)
 """
     )
-    env = {**os.environ, "BLENDER_USER_RESOURCES": tempfile.mkdtemp(prefix="st-batch-user-")}
+    # The driver leaves with os._exit: its Blender session folder goes in tmp_path too.
+    env = {**os.environ, "BLENDER_USER_RESOURCES": str(tmp_path / "user"), "TMPDIR": str(tmp_path)}
     result = subprocess.run(
         [sys.executable, str(driver)], capture_output=True, text=True, timeout=600, env=env
     )
@@ -392,6 +400,18 @@ def test_missing_and_unreadable_files(tmp_path):
     no_scene = run_batch(*HEADS, "--all-keys", "--output", out)
     assert no_scene.returncode == 2 and "give the .blend file" in error_lines(no_scene)[0]
     assert not out.exists()
+
+
+def test_runs_leave_no_temporary_folders_behind(scene_file, tmp_path):
+    # batch.py links this checkout into a temporary extension repository to enable it; a
+    # thousand overnight runs must not leave a thousand folders.
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    out = tmp_path / "o.blend"
+    succeeded(run_batch(scene_file, *HEADS, "--key", "Puff", "--output", out, tmpdir=scratch))
+    failed = run_batch(scene_file, *HEADS, "--key", "Nope", "--output", out, tmpdir=scratch)
+    assert failed.returncode != 0
+    assert not list(scratch.iterdir())  # nor the bpy module's own session folder
 
 
 def test_output_folder_missing_is_a_write_error(scene_file, tmp_path):

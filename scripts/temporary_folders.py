@@ -1,0 +1,36 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Temporary folders that are removed even when a script leaves with ``os._exit``.
+
+The development scripts leave without Python's shutdown (the bpy 4.2 module can crash there,
+see ``run_pytest.py``), which also skips ``atexit`` and ``TemporaryDirectory`` clean-up. Blender
+unpacks the bundled SciPy wheels (about 120 MB) into every fresh user folder, so each run used
+to leave that much behind in the system's temporary directory.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+_made: list[Path] = []
+
+
+def make(prefix: str) -> Path:
+    """A new temporary folder, remembered for :func:`remove_all`."""
+    folder = Path(tempfile.mkdtemp(prefix=prefix))
+    _made.append(folder)
+    return folder
+
+
+def remove_all() -> None:
+    """Remove every folder :func:`make` made (symbolic links inside are unlinked, not followed),
+    and the bpy module's own session folder, which Blender would remove in its shutdown."""
+    bpy = sys.modules.get("bpy")
+    if bpy is not None and bpy.app.binary_path == "":
+        session = Path(bpy.app.tempdir)
+        if session.name.startswith("blender_"):
+            _made.append(session)
+    while _made:
+        shutil.rmtree(_made.pop(), ignore_errors=True)
