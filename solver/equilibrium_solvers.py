@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -44,6 +44,8 @@ class SolveStats:
     seconds: float = 0.0
     inner_iterations: int = 0
     trace: list[tuple[float, float]] = field(default_factory=list)
+    # L-BFGS's curvature pairs at the end (s, t, 1 / s.t): a nearby solve can start with them.
+    curvature: list[tuple[np.ndarray, np.ndarray, float]] = field(default_factory=list, repr=False)
     started: float = field(default_factory=time.perf_counter, repr=False)
 
     def record(self, iteration: int, gradient_norm: float) -> None:
@@ -192,6 +194,7 @@ def lbfgs(
     max_iterations: int = 500,
     max_seconds: float = np.inf,
     memory: int = 8,
+    curvature: Sequence[tuple[np.ndarray, np.ndarray, float]] = (),
 ) -> tuple[np.ndarray, SolveStats]:
     """L-BFGS whose initial inverse Hessian is ``preconditioner`` (a prefactored Laplacian).
 
@@ -204,15 +207,18 @@ def lbfgs(
         ``v -> M^-1 v`` on (f, 3) arrays, ``M`` symmetric positive definite.
     memory : int
         Number of past steps kept.
+    curvature : sequence of (s, t, rho), optional
+        Curvature pairs left by an earlier solve of a nearby energy (``stats.curvature``): the
+        memory starts with them instead of empty.
     """
     stats = SolveStats(method="lbfgs")
     y = np.array(y0, dtype=np.float64)
     e, g = energy.energy_gradient(y)
     gnorm = energy.gradient_norm(g)
     stats.record(0, gnorm)
-    s_list: deque[np.ndarray] = deque(maxlen=memory)
-    t_list: deque[np.ndarray] = deque(maxlen=memory)
-    rho: deque[float] = deque(maxlen=memory)
+    s_list: deque[np.ndarray] = deque((c[0] for c in curvature), maxlen=memory)
+    t_list: deque[np.ndarray] = deque((c[1] for c in curvature), maxlen=memory)
+    rho: deque[float] = deque((c[2] for c in curvature), maxlen=memory)
     flat_steps = 0
     for it in range(max_iterations):
         if gnorm <= gradient_tolerance or time.perf_counter() - stats.started > max_seconds:
@@ -254,4 +260,5 @@ def lbfgs(
         y, e, g = y_new, e_new, g_new
         gnorm = energy.gradient_norm(g)
         stats.record(it + 1, gnorm)
+    stats.curvature = list(zip(s_list, t_list, rho, strict=True))
     return y, stats.finish(e, gnorm, gradient_tolerance)

@@ -211,6 +211,20 @@ def test_a_warm_start_is_used_when_it_is_better_than_the_gradient_guess(tube_cas
     assert poor.info.iterations <= done.info.iterations + 2
 
 
+def test_a_ratio_step_continues_from_the_previous_result(tube_case):
+    # The slider's move: the previous answer's correction and L-BFGS memory carry over.
+    c = tube_case
+    t = Transfer(c.source_rest, c.target_rest, c.faces, tolerance=1e-5)
+    done = t.solve(c.source_deformed, ratio=1.0)
+    cold = Transfer(c.source_rest, c.target_rest, c.faces, tolerance=1e-5)
+    expected = cold.solve(c.source_deformed, ratio=0.95)
+    step = t.solve(c.source_deformed, ratio=0.95, initial=done.positions, previous=done)
+    assert step.info.warm_started
+    assert step.info.converged
+    assert step.info.iterations < expected.info.iterations
+    assert np.abs(step.positions - expected.positions).max() < 0.01 * t.edge_scale
+
+
 def test_floating_parts_are_placed_where_the_source_moved_them():
     positions, faces = tube(8, 10)
     moved = positions @ rotation([0, 1, 0], 30).T + [2.0, 0.0, 0.0]
