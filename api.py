@@ -466,6 +466,7 @@ class RatioSolve:
     deformed_world: np.ndarray
     initial: np.ndarray
     warnings: list[str]
+    previous: TransferResult | None = None
 
     def run(self) -> TransferResult:
         return _solve(
@@ -474,6 +475,7 @@ class RatioSolve:
             self.deformed_world,
             initial=self.initial,
             key_name=self.key_name,
+            previous=self.previous,
         )
 
 
@@ -485,8 +487,10 @@ def plan_ratio(target: bpy.types.Object, key_name: str, ratio: float) -> RatioSo
     pair = _prepare_pair(recipe.source, target, recipe)
     deformed_world, warnings = _read_deformed(pair, recipe, None)
     stored = mesh_arrays.local_to_world(mesh_arrays.key_block_positions(key), pair.target_matrix)
-    initial = solver_bridge.recall_answer(pair.target_name, key.name, stored)
-    return RatioSolve(target.name_full, key.name, pair, recipe, deformed_world, initial, warnings)
+    initial, previous = solver_bridge.recall_answer(pair.target_name, key.name, stored)
+    return RatioSolve(
+        target.name_full, key.name, pair, recipe, deformed_world, initial, warnings, previous
+    )
 
 
 def write_ratio(solve: RatioSolve, result: TransferResult) -> TransferOutcome:
@@ -778,7 +782,7 @@ def _solve(
             pair.target_name,
             key_name,
         )
-    solver_bridge.remember_answer(pair.target_name, key_name, result.positions)
+    solver_bridge.remember_answer(pair.target_name, key_name, result)
     return result
 
 

@@ -156,28 +156,33 @@ def solve(
 # The last float64 answer of each transferred key, in world space. The key itself holds
 # float32, and a warm start rounded to float32 starts far above the solver's tolerance on
 # small expressions (relative residual 7.5e-2 instead of 2.6e-5 on a MakeHuman mouth unit):
-# the slider starts from this instead, while the key still holds it.
-_answers: OrderedDict[tuple[str, str], np.ndarray] = OrderedDict()
+# the slider starts from this instead, while the key still holds it. The whole result is kept:
+# passed back as ``previous=``, its correction over its gradient-transfer guess is the better
+# start for a pose (MakeHuman walk, drag steps of 0.05: 18 iterations against 26).
+_answers: OrderedDict[tuple[str, str], TransferResult] = OrderedDict()
 ANSWERS_KEPT = 32
 
 
-def remember_answer(target_name: str, key_name: str, positions: np.ndarray) -> None:
-    _answers[(target_name, key_name)] = np.array(positions, dtype=np.float64)
+def remember_answer(target_name: str, key_name: str, result: TransferResult) -> None:
+    _answers[(target_name, key_name)] = result
     _answers.move_to_end((target_name, key_name))
     while len(_answers) > ANSWERS_KEPT:
         _answers.popitem(last=False)
 
 
-def recall_answer(target_name: str, key_name: str, stored: np.ndarray) -> np.ndarray:
-    """The remembered answer if ``stored`` (the key read back, world space) still matches it
-    to float32 precision, else ``stored`` itself."""
-    answer = _answers.get((target_name, key_name))
-    if answer is None or answer.shape != stored.shape:
-        return stored
+def recall_answer(
+    target_name: str, key_name: str, stored: np.ndarray
+) -> tuple[np.ndarray, TransferResult | None]:
+    """The remembered answer and its result if ``stored`` (the key read back, world space)
+    still matches it to float32 precision, else ``stored`` itself and None."""
+    remembered = _answers.get((target_name, key_name))
+    if remembered is None or remembered.positions.shape != stored.shape:
+        return stored, None
+    answer = remembered.positions
     size = float(np.ptp(answer, axis=0).max()) or 1.0
     if np.abs(answer - stored).max() <= 1e-5 * size:
-        return answer
-    return stored
+        return answer, remembered
+    return stored, None
 
 
 def clear_cache() -> None:

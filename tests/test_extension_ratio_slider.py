@@ -199,8 +199,11 @@ def test_the_slider_starts_from_the_float64_answer_while_the_key_holds_it(scenes
     rounded = planned.initial.astype(np.float32).astype(np.float64)
     assert not np.array_equal(rounded, planned.initial)  # float64, not the key's float32
     np.testing.assert_allclose(planned.initial, stored, atol=1e-5)
+    assert planned.previous is not None  # its correction over its guess is a start candidate
+    assert planned.previous.guess is not None
     # Once the key is edited by hand, the remembered answer no longer applies.
     positions = np.asarray(scenes.key_positions(target, "Bend")) + 0.01
     key.points.foreach_set("co", positions.astype(np.float32).ravel())
     edited = api.plan_ratio(target, "Bend", 0.9)
     np.testing.assert_allclose(edited.initial, positions, atol=1e-5)
+    assert edited.previous is None
