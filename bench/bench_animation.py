@@ -8,11 +8,13 @@ between its two skinned poses (frames 1 to N/2: rest to walk; N/2 to N: walk to 
 the target, once with Blender's default Bezier keyframes (the motion eases in and out) and
 once with linear ones (constant speed).
 ``api.transfer_animation`` solves every frame of the evaluated source into a .pc2 point cache,
-three times: with the extrapolated warm start (the default: previous answer + its last change),
-with the previous answer alone, and cold (no warm start). Reported for each: frames per second
-over the whole range (evaluating, solving, writing), the median time per frame and the
-solver's share, iterations (median and total), and on how many frames the solver took the
-warm start (only when it beats its own first guess).
+once per rule (after a discarded warm-up run): the extrapolated warm start (the default:
+previous answer + its last change), the previous answer alone, no warm-start positions but the
+previous frame's result carried (its correction over its gradient-transfer guess is a start
+candidate, and its L-BFGS memory goes on), and cold (each frame on its own). Reported for
+each: frames per second over the whole range (evaluating, solving, writing), the median time
+per frame and the solver's share, iterations (median and total), and on how many frames the
+solver started from something carried over (only when it beats its own first guess).
 
 Throughput, as a technical director runs it: body 0 with its six shape keys (two poses, four
 expression units) onto body 1. In one process (``api.transfer_all_shape_keys``: the first run
@@ -93,10 +95,13 @@ def build_scene(bpy, api, data: dict, n_frames: int, easing: str = "BEZIER"):
     return source, target
 
 
+# How each frame starts: the warm-start positions handed to the solver, and whether the
+# previous frame's result is carried (its correction over its guess and L-BFGS memory).
 WARM_STARTS = {
-    "extrapolated": None,  # the default: previous + (previous - the one before)
-    "previous": lambda previous, before: previous,
-    "cold": lambda previous, before: None,
+    "extrapolated": (None, True),  # the default: previous + (previous - the one before)
+    "previous": (lambda previous, before: previous, True),
+    "carried only": (lambda previous, before: None, True),
+    "cold": (lambda previous, before: None, False),
 }
 
 
@@ -111,9 +116,13 @@ def bench_animation(bpy, api, data: dict, n_frames: int, quality: str, easing: s
         "quality": quality,
         "easing": easing,
     }
-    for name, rule in WARM_STARTS.items():
+    default_carry = frame_loop.carry
+    # The first animation in a process runs 20-40% slower whatever its rule (measured: each
+    # rule was slowest when run first), so a first run is made and discarded.
+    for name, (rule, carried) in [("warm-up", WARM_STARTS["extrapolated"]), *WARM_STARTS.items()]:
         api.clear_cache()
         frame_loop.warm_start = rule or default_rule
+        frame_loop.carry = default_carry if carried else (lambda result: None)
         try:
             with tempfile.TemporaryDirectory() as folder:
                 outcome = api.transfer_animation(
@@ -123,6 +132,9 @@ def bench_animation(bpy, api, data: dict, n_frames: int, quality: str, easing: s
                 target.modifiers.remove(outcome.modifier)  # its cache goes with the folder
         finally:
             frame_loop.warm_start = default_rule
+            frame_loop.carry = default_carry
+        if name == "warm-up":
+            continue
         reports = outcome.reports
         figures[name] = {
             "frames_per_second": outcome.frames_per_second,
@@ -197,7 +209,7 @@ def main() -> None:
         for name in WARM_STARTS:
             run = animation[name]
             print(
-                f"  {name:>12}: {run['frames_per_second']:.2f} frames/s; per frame median "
+                f"  {name:>13}: {run['frames_per_second']:.2f} frames/s; per frame median "
                 f"{run['median_frame_seconds']:.2f} s (solver {run['median_solve_seconds']:.2f}"
                 f" s), {run['median_iterations']:.0f} iterations (total "
                 f"{run['total_iterations']}), warm start taken on "
@@ -221,6 +233,7 @@ def main() -> None:
         }
         args.json.write_text(json.dumps(figures, indent=1) + "\n")
     sys.stdout.flush()
+    run_demo.temporary_folders.remove_all()
     os._exit(0)  # the bpy 4.2 module can crash in Python's shutdown (scripts/run_pytest.py)
 
 

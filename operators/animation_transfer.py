@@ -225,7 +225,7 @@ def solve_frames(
                 result, local = solve_frame(
                     frame, evaluated, warm_start(previous, before_previous), last_result
                 )
-                previous, before_previous, last_result = result.positions, previous, result
+                previous, before_previous, last_result = result.positions, previous, carry(result)
                 if cache is not None:
                     cache.add_sample(local)
                 else:
@@ -264,6 +264,12 @@ def solve_frames(
         replace=replace,
         warnings=list(warnings),
     )
+
+
+def carry(result: TransferResult) -> TransferResult | None:
+    """What the next frame's solve is told about this frame's (its correction over its
+    guess, and its solver memory); ``bench/bench_animation.py`` turns it off to measure it."""
+    return result
 
 
 def warm_start(previous: np.ndarray | None, before: np.ndarray | None) -> np.ndarray | None:
