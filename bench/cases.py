@@ -105,7 +105,7 @@ def all_specs(quick: bool = False) -> list[dict]:
     """Every benchmark case as a JSON-able spec; absent shared data leaves its cases out."""
     specs = [
         {"kind": "tube", "vertices": n}
-        for n in ((10_000, 50_000) if quick else (10_000, 50_000, 200_000))
+        for n in ((10_000, 50_000) if quick else (10_000, 50_000, 200_000, 400_000))
     ]
     # The seed's Newton-Raphson factorises the full Hessian every iteration: small meshes only.
     specs += [

@@ -5,7 +5,7 @@ Every (case, method) runs in its own process (bench/measure_case.py) so that pea
 that run's own. Results go to bench/results/benchmarks.json and, as tables, to stdout (paste
 them into docs/benchmarks.md, or pass --markdown FILE to write the generated section).
 
-    python bench/run_benchmarks.py            # all cases (about 20 minutes on 2 cores)
+    python bench/run_benchmarks.py            # all cases (about 35 minutes on 2 cores)
     python bench/run_benchmarks.py --quick    # a subset, for a smoke run
 """
 
@@ -158,7 +158,7 @@ def main() -> None:
     args = parser.parse_args()
     rows = []
     for spec in all_specs(args.quick):
-        repeats = 1 if spec.get("vertices", 0) >= 200_000 else args.repeats
+        repeats = 1 if spec.get("vertices", 0) >= 200_000 else args.repeats  # minutes each
         methods = [("stretch", "off", "")] if spec.get("solver") == "newton" else METHODS
         for method, mg, _ in methods:
             row = run(dict(spec), method, mg, repeats)
