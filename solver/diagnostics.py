@@ -43,6 +43,7 @@ class TransferInfo:
     ratio: float
     converged: bool = True
     relative_residual: float = 0.0
+    tolerance: float = 0.0  # the relative residual this solve aimed for
     energy: float = 0.0
     iterations: int = 0
     warm_started: bool = False

@@ -47,6 +47,17 @@ def check_ratio(ratio) -> float:
     return value
 
 
+def check_tolerance(tolerance) -> float:
+    """A relative residual tolerance: a finite number strictly between 0 and 1."""
+    try:
+        value = float(tolerance)
+    except (TypeError, ValueError):
+        raise ValueError(f"tolerance: expected a number in (0, 1), got {tolerance!r}") from None
+    if not (np.isfinite(value) and 0 < value < 1):
+        raise ValueError(f"tolerance: expected a number in (0, 1), got {tolerance!r}")
+    return value
+
+
 def check_pins(pinned, n_vertices: int) -> np.ndarray:
     """Per-vertex pin weights in [0, 1] from the accepted forms of ``pinned``.
 

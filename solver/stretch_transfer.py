@@ -27,7 +27,7 @@ from .deformation_gradient import (
 )
 from .diagnostics import LevelReport, TransferInfo, inverted_triangles
 from .equilibrium_solvers import lbfgs, newton_raphson
-from .input_checks import check_pins, check_positions, check_ratio
+from .input_checks import check_pins, check_positions, check_ratio, check_tolerance
 from .mesh_hierarchy import build_hierarchy
 from .mesh_topology import PolygonMesh, polygon_mesh
 from .multigrid import MultigridPreconditioner, restricted_prolongations
@@ -197,8 +197,7 @@ class Transfer:
             raise ValueError(f"solver: expected 'lbfgs' or 'newton', got {solver!r}")
         if not (np.isfinite(regularization) and regularization >= 0):
             raise ValueError(f"regularization: expected a number >= 0, got {regularization!r}")
-        if not (np.isfinite(tolerance) and 0 < tolerance < 1):
-            raise ValueError(f"tolerance: expected a number in (0, 1), got {tolerance!r}")
+        tolerance = check_tolerance(tolerance)
         if multigrid not in ("auto", True, False):
             raise ValueError(f"multigrid: expected 'auto', True or False, got {multigrid!r}")
         self.options = {
@@ -274,6 +273,7 @@ class Transfer:
         self._fixed_sets: dict[bytes, _FixedSet] = {}
         self._source_shapes: OrderedDict[bytes, _SourceShape] = OrderedDict()
         self._repairs: OrderedDict[bytes, _Repair] = OrderedDict()
+        self._failed_repairs: OrderedDict[bytes, bool] = OrderedDict()
         # The last stretch solve's L-BFGS curvature pairs, keyed by what they belong to.
         self._curvature: tuple = (None, [])
         self._last_curvature: list = []
@@ -293,6 +293,9 @@ class Transfer:
         method: str = "stretch",
         initial=None,
         previous: TransferResult | None = None,
+        *,
+        tolerance: float | None = None,
+        repair_inversions: bool | None = None,
     ) -> TransferResult:
         """Deform the target as ``source_deformed`` deforms the source.
 
@@ -319,6 +322,11 @@ class Transfer:
             When a warm start or this candidate is chosen, the last stretch solve's L-BFGS
             memory (on the same held vertices) starts this one too: the ratio slider's steps
             on the MakeHuman walk took 18.5 iterations instead of 21.
+        tolerance : float, optional
+            This solve's relative residual tolerance instead of the object's (the ratio
+            slider's drag preview uses 1e-3).
+        repair_inversions : bool, optional
+            Run the inversion repair for this solve or not, instead of the object's option.
 
         Returns
         -------
@@ -332,7 +340,11 @@ class Transfer:
         pins = check_pins(pinned, self.n_vertices)
         if initial is not None:
             initial = check_positions("initial", initial, self.n_vertices)
+        tolerance = self.options["tolerance"] if tolerance is None else check_tolerance(tolerance)
+        if repair_inversions is None:
+            repair_inversions = self.options["repair_inversions"]
         info = TransferInfo(method=method, ratio=ratio, parts=self.n_parts)
+        info.tolerance = tolerance
         info.springs = self.springs.counts()
         info.degenerate_polygons = self.mesh.n_degenerate
         info.degenerate_triangles = int(np.count_nonzero(~self.triangle_valid))
@@ -383,7 +395,7 @@ class Transfer:
                     carried = guess + (previous.positions - previous.guess)
                 positions = self._stretch(fixed_set, shape, guess, initial, info, repair, carried)
                 info.seconds["solve"] = time.perf_counter() - t0
-                if self.options["repair_inversions"]:
+                if repair_inversions:
                     t0 = time.perf_counter()
                     positions = self._repair_inversions(fixed_set, shape, guess, positions, info)
                     info.seconds["repair"] = time.perf_counter() - t0
@@ -619,7 +631,7 @@ class Transfer:
         curvature=(),
     ) -> np.ndarray:
         """Run the chosen minimiser to the tolerance; record it in ``info``."""
-        tolerance = self.options["tolerance"] * reference
+        tolerance = info.tolerance * reference
         caps = dict(
             max_iterations=self.options["max_iterations"],
             max_seconds=self.options["max_seconds"],
@@ -650,7 +662,7 @@ class Transfer:
         if not stats.converged:
             info.warnings.append(
                 f"the {stage} stopped at relative residual {info.relative_residual:.2e} "
-                f"(tolerance {self.options['tolerance']:.0e}) after {stats.iterations} iterations"
+                f"(tolerance {info.tolerance:.0e}) after {stats.iterations} iterations"
                 + (" (line search stalled)" if stats.stalled else "")
             )
         return y
@@ -688,6 +700,14 @@ class Transfer:
             flipped &= ~covered
             if not flipped.any():
                 return positions
+        # The same flips on the same shape (a slider drag) were not helped by the repair
+        # before: it would be discarded again (55-72 ms a move on a MakeHuman mouth unit).
+        attempt = key + hashlib.blake2b(np.packbits(flipped).tobytes(), digest_size=16).digest()
+        if attempt in self._failed_repairs:
+            info.warnings.append(
+                "the inversion repair was not retried: it did not help these triangles before"
+            )
+            return positions
         region = np.zeros(self.n_vertices, dtype=bool)
         region[self.triangles[flipped].ravel()] = True
         adjacency = self.mesh.adjacency
@@ -722,6 +742,7 @@ class Transfer:
         after = self._count_inverted(repaired, shape)
         if after >= before:
             info.warnings.append("the inversion repair did not help and was discarded")
+            _lru_put(self._failed_repairs, attempt, True)
             return positions
         info.repaired_inversions = before - after
         _lru_put(self._repairs, key, _Repair(weights, layout, preconditioner))

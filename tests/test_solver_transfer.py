@@ -225,6 +225,19 @@ def test_a_ratio_step_continues_from_the_previous_result(tube_case):
     assert np.abs(step.positions - expected.positions).max() < 0.01 * t.edge_scale
 
 
+def test_a_solve_can_use_its_own_tolerance(tube_case):
+    c = tube_case
+    t = Transfer(c.source_rest, c.target_rest, c.faces)
+    quick = t.solve(c.source_deformed, tolerance=1e-3, repair_inversions=False)
+    full = t.solve(c.source_deformed)
+    assert quick.info.tolerance == 1e-3 and full.info.tolerance == t.options["tolerance"]
+    assert quick.info.converged and quick.info.relative_residual <= 1e-3
+    assert quick.info.iterations < full.info.iterations
+    assert not any(stage.stage == "repair" for stage in quick.info.stages)
+    with pytest.raises(ValueError, match=r"tolerance: expected a number in \(0, 1\), got 0"):
+        t.solve(c.source_deformed, tolerance=0)
+
+
 def test_floating_parts_are_placed_where_the_source_moved_them():
     positions, faces = tube(8, 10)
     moved = positions @ rotation([0, 1, 0], 30).T + [2.0, 0.0, 0.0]
