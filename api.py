@@ -467,6 +467,7 @@ class RatioSolve:
     initial: np.ndarray
     warnings: list[str]
     previous: TransferResult | None = None
+    preview: bool = False  # a slider drag's quick solve (``solver_bridge.DRAG_PREVIEW``)
 
     def run(self) -> TransferResult:
         return _solve(
@@ -476,11 +477,18 @@ class RatioSolve:
             initial=self.initial,
             key_name=self.key_name,
             previous=self.previous,
+            preview=self.preview,
         )
 
 
-def plan_ratio(target: bpy.types.Object, key_name: str, ratio: float) -> RatioSolve:
-    """Read everything a re-solve of ``key_name`` at ``ratio`` needs (checks included)."""
+def plan_ratio(
+    target: bpy.types.Object, key_name: str, ratio: float, preview: bool = False
+) -> RatioSolve:
+    """Read everything a re-solve of ``key_name`` at ``ratio`` needs (checks included).
+
+    ``preview`` plans the quick solve a slider drag makes: to tolerance 1e-3, without the
+    inversion repair (the worker solves the last move again at the key's quality).
+    """
     ratio = solver_bridge.check_ratio(ratio)
     record, key = _transferred_key(target, key_name)
     recipe = dataclasses.replace(transfer_records.load_recipe(record), ratio=ratio)
@@ -489,7 +497,15 @@ def plan_ratio(target: bpy.types.Object, key_name: str, ratio: float) -> RatioSo
     stored = mesh_arrays.local_to_world(mesh_arrays.key_block_positions(key), pair.target_matrix)
     initial, previous = solver_bridge.recall_answer(pair.target_name, key.name, stored)
     return RatioSolve(
-        target.name_full, key.name, pair, recipe, deformed_world, initial, warnings, previous
+        target.name_full,
+        key.name,
+        pair,
+        recipe,
+        deformed_world,
+        initial,
+        warnings,
+        previous,
+        preview,
     )
 
 
@@ -758,6 +774,7 @@ def _solve(
     initial: np.ndarray | None,
     key_name: str,
     previous: TransferResult | None = None,
+    preview: bool = False,
 ) -> TransferResult:
     what = f"key '{key_name}' on '{pair.target_name}'"
     result = solver_bridge.solve(
@@ -769,10 +786,11 @@ def _solve(
         initial=initial,
         what=what,
         previous=previous,
+        preview=preview,
     )
     info = result.info
     if not info.converged and not recipe.accept_unconverged:
-        tolerance = solver_bridge.QUALITY_PRESETS[recipe.options.quality]["tolerance"]
+        tolerance = info.tolerance
         raise NotConvergedError(
             f"The solve of {what} did not converge: relative residual "
             f"{info.relative_residual:.1e} after {info.iterations} iterations (tolerance "

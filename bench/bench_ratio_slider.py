@@ -11,7 +11,10 @@ solve from the key's current shape, write the key. Reported per move: wall time,
 share (``info.seconds['total']``), the adapter's share (the rest: reading, cache lookup,
 writing), and the solver's iterations. The goal is under 0.1 s per move. Also measured: with
 a user interface the solve runs in a worker thread; "UI gap" is the longest the main thread
-was kept waiting meanwhile (NumPy and SciPy release the GIL for their heavy work).
+was kept waiting meanwhile (NumPy and SciPy release the GIL for their heavy work). And the
+same drag as the worker solves it: each move as a quick preview (``plan_ratio(...,
+preview=True)``: tolerance 1e-3, no inversion repair); the worker then solves the last move
+once more at the key's quality.
 
 Cases: the procedural bent tube (10k vertices, a pose-like bend) and, when ``../shared/data``
 is present, MakeHuman body 0 onto body 1 (13,380 vertices) for an expression and a pose.
@@ -88,19 +91,24 @@ def bench_case(bpy, api, case, quality: str) -> dict:
     first = api.transfer_shape_key(source, "Deformed", target, quality=quality)
     cold = time.perf_counter() - started
 
-    def moves(ratios):
+    def moves(ratios, preview=False):
         rows = []
         for ratio in ratios:
             started = time.perf_counter()
-            outcome = api.set_ratio(target, "Deformed", ratio)
+            if preview:  # what the interactive worker does for each move of a drag
+                planned = api.plan_ratio(target, "Deformed", ratio, preview=True)
+                result = planned.run()
+                api.write_ratio(planned, result)
+                info = result.info
+            else:
+                info = api.set_ratio(target, "Deformed", ratio).info
             wall = time.perf_counter() - started
-            solver = outcome.info.seconds.get("total", 0.0)
-            info = outcome.info
+            solver = info.seconds.get("total", 0.0)
             warm = bool(getattr(info, "warm_started", False))
             rows.append((wall, solver, info.iterations, info.converged, warm))
         return rows
 
-    drag, jumps = moves(DRAG), moves(JUMPS)
+    drag, jumps, preview = moves(DRAG), moves(JUMPS), moves(DRAG, preview=True)
     # The property path (what the slider widget sets), to confirm it costs the same.
     record = target.stretch_transfer_keys["Deformed"]
     started = time.perf_counter()
@@ -132,6 +140,7 @@ def bench_case(bpy, api, case, quality: str) -> dict:
         "cold_iterations": first.info.iterations,
         "drag_step_0.05": summary(drag),
         "large_jumps": summary(jumps),
+        "drag_preview": summary(preview),
         "property_path_mean_s": property_path,
         "worker": stall,
     }
@@ -172,15 +181,17 @@ def main() -> int:
 
     print(
         f"{'case':<22}{'verts':>7} {'quality':<9}{'cold':>7}  {'drag median':>11} {'p90':>6}"
-        f" {'solver':>7} {'adapter':>8} {'iters':>6}  {'jumps median':>12}"
+        f" {'solver':>7} {'adapter':>8} {'iters':>6}  {'jumps median':>12}  {'UI gap':>7}"
+        f"  {'preview median':>14} {'p90':>6} {'iters':>6}"
     )
     for r in results:
-        d, j = r["drag_step_0.05"], r["large_jumps"]
+        d, j, p = r["drag_step_0.05"], r["large_jumps"], r["drag_preview"]
         print(
             f"{r['case']:<22}{r['vertices']:>7} {r['quality']:<9}{r['cold_transfer_s']:>6.2f}s"
             f"  {d['median_s']:>10.3f}s {d['p90_s']:>5.3f}s {d['solver_median_s']:>6.3f}s"
             f" {d['adapter_median_s']:>7.4f}s {d['iterations_median']:>6.0f}"
             f"  {j['median_s']:>11.3f}s  {r['worker']['longest_main_thread_gap_s']:>6.3f}s"
+            f"  {p['median_s']:>13.3f}s {p['p90_s']:>5.3f}s {p['iterations_median']:>6.0f}"
         )
     report = {
         "machine": {

@@ -5,8 +5,10 @@ A slider move only notes which key wants a new solve. A timer (main thread) star
 a time: it reads the meshes (Blender data, main thread only), hands the NumPy work to a thread
 (``api.RatioSolve.run`` touches no Blender data), and when the thread is done writes the key
 back on the main thread. Moves made meanwhile coalesce: the next solve starts from the key's
-newest shape at the slider's newest ratio. Only used with a user interface; in background mode
-timers never run and the slider solves at once (``transfer_records``).
+newest shape at the slider's newest ratio. Each move is solved as a quick preview (tolerance
+1e-3, no inversion repair); once no move is waiting, the key is solved once more at its own
+quality from that preview (``solver_bridge.DRAG_PREVIEW``). Only used with a user interface;
+in background mode timers never run and the slider solves at once (``transfer_records``).
 
 Writes made here happen outside Blender's undo steps: undoing a slider move restores the ratio
 and the key as they were when the move was made, the key's later rewrite comes back with redo
@@ -25,6 +27,7 @@ from .transfer_errors import StretchTransferError
 POLL_SECONDS = 0.05
 
 _wanted: dict[tuple[str, str], None] = {}  # (object name, key name) whose slider moved
+_to_refine: dict[tuple[str, str], None] = {}  # previewed keys, to solve at their quality
 _running: _Job | None = None
 _generation = 0  # bumped by clear(): a solve started before is not written
 
@@ -34,6 +37,7 @@ class _Job:
     key: tuple[str, str]
     solve: object  # api.RatioSolve
     generation: int
+    preview: bool = True
     result: object = None
     error: BaseException | None = None
     thread: threading.Thread | None = None
@@ -48,6 +52,7 @@ class _Job:
 def request(target: bpy.types.Object, key_name: str) -> None:
     """A slider moved: solve this key again soon, at its record's ratio."""
     _wanted[(target.name_full, key_name)] = None
+    _to_refine.pop((target.name_full, key_name), None)
     if not bpy.app.timers.is_registered(tick):
         bpy.app.timers.register(tick, first_interval=0.0)
 
@@ -59,16 +64,19 @@ def tick() -> float | None:
         if _running.thread.is_alive():
             return POLL_SECONDS
         job, _running = _running, None
-        _finish(job)
-    while _wanted and _running is None:
-        key = next(iter(_wanted))
-        del _wanted[key]
-        _running = _start(key)
-    return POLL_SECONDS if (_running is not None or _wanted) else None
+        if _finish(job) and job.preview and job.key not in _wanted:
+            _to_refine[job.key] = None
+    while (_wanted or _to_refine) and _running is None:
+        preview = bool(_wanted)  # moves first: the refinement waits until the drag stops
+        queue = _wanted if preview else _to_refine
+        key = next(iter(queue))
+        del queue[key]
+        _running = _start(key, preview)
+    return POLL_SECONDS if busy() else None
 
 
 def busy() -> bool:
-    return _running is not None or bool(_wanted)
+    return _running is not None or bool(_wanted) or bool(_to_refine)
 
 
 def run_until_idle(timeout: float = 60.0) -> None:
@@ -83,13 +91,14 @@ def clear() -> None:
     """Forget wanted solves; a running one finishes but is not written (file load, disable)."""
     global _running, _generation
     _wanted.clear()
+    _to_refine.clear()
     _running = None
     _generation += 1
     if bpy.app.timers.is_registered(tick):
         bpy.app.timers.unregister(tick)
 
 
-def _start(key: tuple[str, str]) -> _Job | None:
+def _start(key: tuple[str, str], preview: bool) -> _Job | None:
     from .. import api  # api imports the records module that imports this one
     from .transfer_records import find_record
 
@@ -99,32 +108,35 @@ def _start(key: tuple[str, str]) -> _Job | None:
     if record is None:
         return None
     try:
-        solve = api.plan_ratio(target, key_name, record.ratio)
+        solve = api.plan_ratio(target, key_name, record.ratio, preview=preview)
     except StretchTransferError as error:
         record.status = str(error)
         return None
-    job = _Job(key, solve, _generation)
+    job = _Job(key, solve, _generation, preview)
     job.thread = threading.Thread(target=job.run, name="stretch-transfer-ratio", daemon=True)
     job.thread.start()
     return job
 
 
-def _finish(job: _Job) -> None:
+def _finish(job: _Job) -> bool:
+    """Write a done solve's key on the main thread; True if it was written."""
     from .. import api
     from .transfer_records import find_record
 
     if job.generation != _generation:
-        return
+        return False
     target = bpy.data.objects.get(job.key[0])
     record = None if target is None else find_record(target, job.key[1])
     if record is None:
-        return
+        return False
     if job.error is not None:
         if not isinstance(job.error, StretchTransferError):
             raise job.error  # a bug: let Blender print it
         record.status = str(job.error)
-        return
+        return False
     try:
         api.write_ratio(job.solve, job.result)
     except StretchTransferError as error:
         record.status = str(error)
+        return False
+    return True

@@ -34,6 +34,11 @@ QUALITY_PRESETS: dict[str, dict[str, float | int]] = {
     "precise": {"tolerance": 1e-6, "max_iterations": 5000},
 }
 QUALITIES = tuple(QUALITY_PRESETS)
+# While the Ratio slider is dragged each move is solved to this tolerance, without the
+# inversion repair, and the last move again at the key's quality when the drag stops: at 1e-3
+# every vertex is within 0.004-0.039 edge lengths of the converged answer
+# (bench/tolerance_study.py), invisible during a drag, for 3-5x less time (docs/extension.md).
+DRAG_PREVIEW = {"tolerance": QUALITY_PRESETS["fast"]["tolerance"], "repair_inversions": False}
 TRANSFER_METHODS = METHODS  # ("stretch", "deformation_gradient", "offset")
 
 # Pairs kept, and vertices kept over all of them: a 13k-vertex pair holds some 20-40 MB, so a
@@ -140,14 +145,22 @@ def solve(
     initial: np.ndarray | None,
     what: str,
     previous: TransferResult | None = None,
+    preview: bool = False,
 ) -> TransferResult:
     """``transfer.solve(...)`` with solver errors turned into ``StretchTransferError``.
 
-    ``what`` ("key 'Smile' on 'Head'") names the solve in error messages.
+    ``what`` ("key 'Smile' on 'Head'") names the solve in error messages; ``preview`` solves
+    as a slider drag does (``DRAG_PREVIEW``).
     """
     try:
         return transfer.solve(
-            deformed, ratio=ratio, pinned=pinned, method=method, initial=initial, previous=previous
+            deformed,
+            ratio=ratio,
+            pinned=pinned,
+            method=method,
+            initial=initial,
+            previous=previous,
+            **(DRAG_PREVIEW if preview else {}),
         )
     except (ValueError, FloatingPointError) as error:
         raise StretchTransferError(f"Cannot solve {what}: {error}") from error

@@ -77,11 +77,15 @@ def test_a_failed_update_leaves_the_key_and_says_why(scenes, bent):
     np.testing.assert_array_equal(scenes.key_positions(target, "Bend"), before)
 
 
+def slider_modules(extension):
+    """The worker, the records and the solver bridge modules of the extension."""
+    ops = extension.operators
+    return ops.ratio_slider_worker, ops.transfer_records, ops.solver_bridge
+
+
 def test_interactive_drags_solve_in_a_worker_and_coalesce(scenes, api, extension, bent):
     cylinder, _, target, _ = bent
-    worker = extension.operators.ratio_slider_worker
-    records = extension.operators.transfer_records
-    bridge = extension.operators.solver_bridge
+    worker, records, bridge = slider_modules(extension)
     record = target.stretch_transfer_keys["Bend"]
     hits = bridge.statistics.hits
     for ratio in (0.9, 0.8, 0.7):  # three moves, as the UI's update callback makes them
@@ -95,11 +99,34 @@ def test_interactive_drags_solve_in_a_worker_and_coalesce(scenes, api, extension
     worker.request(target, "Bend")
     worker.run_until_idle()  # the timer, driven by hand (timers never tick headless)
     assert not worker.busy()
-    assert bridge.statistics.hits == hits + 2  # 0.7, then 0.6: the moves coalesced
+    # 0.7, then 0.6 (the moves coalesced), then 0.6 again at the key's quality
+    assert bridge.statistics.hits == hits + 3
     assert record.ratio == pytest.approx(0.6)  # the late write did not move the slider back
     assert record.applied_ratio == pytest.approx(0.6) and record.status == ""
     expected = api.compute_shape_key(cylinder, None, target, ratio=0.6).local_positions
     np.testing.assert_allclose(scenes.key_positions(target, "Bend"), expected, atol=5e-3)
+
+
+def test_a_drag_is_previewed_then_solved_at_the_keys_quality(scenes, api, extension, bent):
+    _, _, target, _ = bent
+    worker, records, bridge = slider_modules(extension)
+    record = target.stretch_transfer_keys["Bend"]
+    with records.quiet_ratio_updates():
+        record.ratio = 0.75
+    worker.request(target, "Bend")
+    worker.tick()
+    preview = worker._running
+    assert preview is not None and preview.preview
+    preview.thread.join(60)
+    worker.tick()  # writes the preview; nothing else is wanted, so the refinement starts
+    assert worker._running is not None and not worker._running.preview
+    previewed = preview.result.info
+    assert previewed.tolerance == bridge.DRAG_PREVIEW["tolerance"] and previewed.converged
+    worker.run_until_idle()
+    refined = bridge._answers[(target.name_full, "Bend")].info
+    quality = bridge.QUALITY_PRESETS[record.quality]["tolerance"]
+    assert refined.tolerance == quality and refined.converged
+    assert refined.relative_residual <= quality < previewed.tolerance
 
 
 def test_a_worker_solve_for_a_removed_key_is_dropped(scenes, extension, bent):
