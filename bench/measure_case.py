@@ -43,6 +43,7 @@ def main() -> None:
         result = t.solve(case.source_deformed, method=solve_method)
         first.append(time.perf_counter() - start)
         setups.append(setup)
+        t.forget_shapes()  # a further pose: nothing remembered of this one
         again = t.solve(case.source_deformed, method=solve_method)
         further.append(again.info.seconds["total"])
         info = result.info

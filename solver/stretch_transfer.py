@@ -285,6 +285,15 @@ class Transfer:
     def n_vertices(self) -> int:
         return len(self.source_rest)
 
+    def forget_shapes(self) -> None:
+        """Drop what is remembered per deformed source (its gradients, inversion repairs that
+        helped or did not, L-BFGS memory); the precomputation for the target stays. The next
+        solve of a shape then costs what a new shape costs (the benchmark's further pose)."""
+        self._source_shapes.clear()
+        self._repairs.clear()
+        self._failed_repairs.clear()
+        self._curvature = (None, [])
+
     def solve(
         self,
         source_deformed,

@@ -85,6 +85,24 @@ def test_makehuman_expressions_converge_without_nan(makehuman_transfers, unit):
     assert mean < 0.1
 
 
+def test_forgetting_shapes_makes_a_repeat_cost_what_a_new_shape_costs(makehuman_transfers):
+    # The mouth unit flips lip-corner slivers: its repair is remembered, so a repeat starts
+    # from the boosted regulariser; forgotten, the repeat is the first solve once more.
+    d, transfers = makehuman_transfers
+    t = transfers[1]
+    t.forget_shapes()  # the module's other tests may have solved this shape already
+    mouth = d["expr"][0, 0]
+    first = t.solve(mouth)
+    remembered = t.solve(mouth)
+    t.forget_shapes()
+    again = t.solve(mouth)
+    assert [s.stage for s in first.info.stages] == ["solve", "repair"]
+    assert remembered.info.stages[0].stage == "solve (remembered repair)"
+    assert [s.stage for s in again.info.stages] == ["solve", "repair"]
+    assert again.info.iterations == first.info.iterations
+    np.testing.assert_array_equal(again.positions, first.positions)
+
+
 def test_ict_face_multigrid_agrees_with_the_factorised_solve(ict_face):
     """Many parts and held regions: the restricted prolongation must keep full rank
     (it once made the coarsest matrix exactly singular here)."""
