@@ -5,7 +5,7 @@ Every (case, method) runs in its own process (bench/measure_case.py) so that pea
 that run's own. Results go to bench/results/benchmarks.json and, as tables, to stdout (paste
 them into docs/benchmarks.md, or pass --markdown FILE to write the generated section).
 
-    python bench/run_benchmarks.py            # all cases (about 35 minutes on 2 cores)
+    python bench/run_benchmarks.py            # all cases (20 to 35 minutes on 2 cores)
     python bench/run_benchmarks.py --quick    # a subset, for a smoke run
 """
 
