@@ -35,9 +35,10 @@ QUALITY_PRESETS: dict[str, dict[str, float | int]] = {
 }
 QUALITIES = tuple(QUALITY_PRESETS)
 # While the Ratio slider is dragged each move is solved to this tolerance, without the
-# inversion repair, and the last move again at the key's quality when the drag stops: at 1e-3
-# every vertex is within 0.004-0.039 edge lengths of the converged answer
-# (bench/tolerance_study.py), invisible during a drag, for 3-5x less time (docs/extension.md).
+# inversion repair, and the last move again at the key's quality when the drag stops: a
+# preview is within 0.005-0.007 mean edge lengths of where the key settles on a pose or a bent
+# tube (up to 0.37 at a mouth's lip corners, where the repair acts), for 2-4x less time per
+# move (docs/extension.md).
 DRAG_PREVIEW = {"tolerance": QUALITY_PRESETS["fast"]["tolerance"], "repair_inversions": False}
 TRANSFER_METHODS = METHODS  # ("stretch", "deformation_gradient", "offset")
 
