@@ -247,6 +247,7 @@ def test_zip_installs_with_bundled_scipy_and_transfers(tmp_path):
         PYTHONPATH=str(shadow),
         PYTHONNOUSERSITE="1",
         BLENDER_USER_RESOURCES=str(tmp_path / "blender-user"),
+        TMPDIR=str(tmp_path),  # the driver leaves with os._exit: Blender's session folder too
     )
 
     def run_without_venv_scipy(*arguments: str) -> subprocess.CompletedProcess:
