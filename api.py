@@ -790,11 +790,10 @@ def _solve(
     )
     info = result.info
     if not info.converged and not recipe.accept_unconverged:
-        tolerance = info.tolerance
         raise NotConvergedError(
             f"The solve of {what} did not converge: relative residual "
             f"{info.relative_residual:.1e} after {info.iterations} iterations (tolerance "
-            f"{tolerance:.0e}). Nothing was written; try the 'precise' quality, or allow "
+            f"{info.tolerance:.0e}). Nothing was written; try the 'precise' quality, or allow "
             "unconverged results",
             info,
             pair.target_name,

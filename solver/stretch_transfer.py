@@ -276,7 +276,6 @@ class Transfer:
         self._failed_repairs: OrderedDict[bytes, bool] = OrderedDict()
         # The last stretch solve's L-BFGS curvature pairs, keyed by what they belong to.
         self._curvature: tuple = (None, [])
-        self._last_curvature: list = []
         self.setup_seconds = time.perf_counter() - start
 
     # -- public ---------------------------------------------------------------------------------
@@ -605,14 +604,14 @@ class Transfer:
         stage = "solve" if repair is None else "solve (remembered repair)"
         # A warm start continues a nearby solve (the slider's previous ratio, the previous
         # frame): its last curvature pairs start L-BFGS's memory too.
-        curvature_key = layout.n_free, fixed_set.key, repair is not None
+        curvature_key = fixed_set.key, repair is not None
         curvature = ()
         if info.warm_started and self._curvature[0] == curvature_key:
             curvature = self._curvature[1]
-        positions[free_index] = self._minimize(
+        positions[free_index], curvature = self._minimize(
             energy, y0, preconditioner, reference, info, stage, curvature
         )
-        self._curvature = curvature_key, self._last_curvature
+        self._curvature = curvature_key, curvature
         return self._place_floating(positions, guess, fixed_set)
 
     def _start_candidates(
@@ -638,8 +637,9 @@ class Transfer:
         info: TransferInfo,
         stage: str,
         curvature=(),
-    ) -> np.ndarray:
-        """Run the chosen minimiser to the tolerance; record it in ``info``."""
+    ) -> tuple[np.ndarray, list]:
+        """Run the chosen minimiser to the tolerance; record it in ``info``. Returns the
+        answer and L-BFGS's final curvature pairs (none from Newton-Raphson)."""
         tolerance = info.tolerance * reference
         caps = dict(
             max_iterations=self.options["max_iterations"],
@@ -650,7 +650,6 @@ class Transfer:
             y, stats = newton_raphson(energy, y0, tolerance, points=points, **caps)
         else:
             y, stats = lbfgs(energy, y0, tolerance, preconditioner, curvature=curvature, **caps)
-        self._last_curvature = stats.curvature if self.options["solver"] != "newton" else []
         info.iterations += stats.iterations
         info.energy = stats.energy
         info.relative_residual = stats.gradient_norm / reference
@@ -674,7 +673,7 @@ class Transfer:
                 f"(tolerance {info.tolerance:.0e}) after {stats.iterations} iterations"
                 + (" (line search stalled)" if stats.stalled else "")
             )
-        return y
+        return y, stats.curvature
 
     def _repair_inversions(
         self,
@@ -741,7 +740,7 @@ class Transfer:
         # iterations here against 22-30 (ICT face), more than a factorisation costs.
         preconditioner = self._preconditioner(layout, fixed_set.grids)
         repaired = np.array(positions, copy=True)
-        repaired[free_index] = self._minimize(
+        repaired[free_index], _ = self._minimize(
             energy, positions[free_index], preconditioner, reference, info, "repair"
         )
         repaired = self._place_floating(repaired, guess, fixed_set)
