@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import os
 import platform
 import statistics
 import subprocess
@@ -232,9 +231,8 @@ def main() -> None:
             "throughput": throughput,
         }
         args.json.write_text(json.dumps(figures, indent=1) + "\n")
-    sys.stdout.flush()
-    run_demo.temporary_folders.remove_all()
-    os._exit(0)  # the bpy 4.2 module can crash in Python's shutdown (scripts/run_pytest.py)
+    # No Python shutdown: the bpy 4.2 module can crash there (scripts/run_pytest.py).
+    run_demo.temporary_folders.leave(0)
 
 
 if __name__ == "__main__":

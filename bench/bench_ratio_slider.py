@@ -212,7 +212,5 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    code = main()
-    sys.stdout.flush()
-    run_demo.temporary_folders.remove_all()
-    os._exit(code)  # no interpreter shutdown: the bpy 4.2 module can crash there
+    # No Python shutdown: the bpy 4.2 module can crash there (scripts/run_pytest.py).
+    run_demo.temporary_folders.leave(main())

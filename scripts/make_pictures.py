@@ -719,10 +719,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    code = main()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    temporary_folders.remove_all()
     # Skip Python's shutdown, where the bpy 4.2 module segfaults once a property with a Python
     # callback was registered (the extension's are); see scripts/run_pytest.py.
-    os._exit(code)
+    temporary_folders.leave(main())

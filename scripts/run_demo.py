@@ -320,12 +320,10 @@ def main() -> int:
 
 if __name__ == "__main__":
     code = main()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    temporary_folders.remove_all()
     if sys.modules["bpy"].app.binary_path == "":
         # The bpy module: leave without Python's shutdown, where bpy 4.2 can crash
         # (see scripts/run_pytest.py).
-        os._exit(code)
+        temporary_folders.leave(code)
+    temporary_folders.remove_all()
     if code:
         sys.exit(code)

@@ -30,11 +30,7 @@ def main() -> None:
     if "BLENDER_USER_RESOURCES" not in os.environ:
         folder = temporary_folders.make("stretch-transfer-pytest-user-")
         os.environ["BLENDER_USER_RESOURCES"] = str(folder)
-    code = int(pytest.main(sys.argv[1:]))
-    temporary_folders.remove_all()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    temporary_folders.leave(int(pytest.main(sys.argv[1:])))
 
 
 if __name__ == "__main__":

@@ -9,10 +9,12 @@ to leave that much behind in the system's temporary directory.
 
 from __future__ import annotations
 
+import os
 import shutil
 import sys
 import tempfile
 from pathlib import Path
+from typing import NoReturn
 
 _made: list[Path] = []
 
@@ -34,3 +36,11 @@ def remove_all() -> None:
             _made.append(session)
     while _made:
         shutil.rmtree(_made.pop(), ignore_errors=True)
+
+
+def leave(code: int) -> NoReturn:
+    """Flush the output, remove the folders, and exit with ``code`` without Python's shutdown."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    remove_all()
+    os._exit(code)

@@ -9,9 +9,7 @@ folder, so nothing is written to ~/.config/blender.
 from __future__ import annotations
 
 import os
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +22,9 @@ TEST_REPO_MODULE = "stretch_transfer_tests"
 
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
+if str(ROOT / "scripts") not in sys.path:  # scripts/run_pytest.py has it there already
+    sys.path.insert(0, str(ROOT / "scripts"))
+import temporary_folders  # noqa: E402
 
 
 def load_shared(relative: str) -> dict:
@@ -45,24 +46,16 @@ def ict_face() -> dict:
     return load_shared("ict_facekit/ict_family.npz")
 
 
-_USER_DIR = None
-_TEMPORARY_FOLDERS: list[Path] = []  # removed when the session ends (see pytest_sessionfinish)
-
-
 def pytest_sessionfinish(session, exitstatus):
     # Blender unpacks the bundled SciPy wheels (about 120 MB) into the fresh user folder;
     # scripts/run_pytest.py leaves with os._exit, so nothing else would remove it.
-    while _TEMPORARY_FOLDERS:
-        shutil.rmtree(_TEMPORARY_FOLDERS.pop(), ignore_errors=True)
+    temporary_folders.remove_all()
 
 
 def _import_bpy():
     """Import bpy once, with Blender's user folder in a temporary directory."""
-    global _USER_DIR
     if "bpy" not in sys.modules:
-        _USER_DIR = tempfile.mkdtemp(prefix="stretch-transfer-user-")
-        _TEMPORARY_FOLDERS.append(Path(_USER_DIR))
-        os.environ["BLENDER_USER_RESOURCES"] = _USER_DIR
+        os.environ["BLENDER_USER_RESOURCES"] = str(temporary_folders.make("stretch-transfer-user-"))
     try:
         import bpy
     except ImportError:
@@ -78,8 +71,7 @@ def bpy_module():
 
     module_name = f"bl_ext.{TEST_REPO_MODULE}.{EXTENSION_ID}"
     if module_name not in sys.modules:
-        repo_dir = Path(tempfile.mkdtemp(prefix="stretch-transfer-repo-"))
-        _TEMPORARY_FOLDERS.append(repo_dir)
+        repo_dir = temporary_folders.make("stretch-transfer-repo-")
         (repo_dir / EXTENSION_ID).symlink_to(ROOT, target_is_directory=True)
         bpy.context.preferences.extensions.repos.new(
             name="stretch transfer tests",
