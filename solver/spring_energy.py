@@ -134,6 +134,7 @@ class SpringEnergy:
         self.rest = np.asarray(rest, dtype=np.float64)[layout.spring_index]
         self.stiffness = np.asarray(stiffness, dtype=np.float64)[layout.spring_index]
         self.quad_weight = float(quad_weight) if layout.quad is not None else 0.0
+        self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         if self.quad_weight:
             lin = np.zeros((layout.n_free, 3))
             if quad_linear is not None:
@@ -177,16 +178,26 @@ class SpringEnergy:
                 g = term if g is None else g + term
         return e, g
 
-    def energy(self, y: np.ndarray) -> float:
+    def _vectors_lengths(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # The line search asks for the energy at a trial point, then for the gradient at the
+        # same array once it is accepted: the spring vectors are kept for that second call.
+        # A copy, compared by value, so an array changed in place is not mistaken for it.
+        last = self._last
+        if last is not None and last[0].shape == y.shape and np.array_equal(last[0], y):
+            return last[1], last[2]
         d = self.spring_vectors(y)
         length = np.sqrt(np.einsum("ij,ij->i", d, d))
+        self._last = (np.array(y, dtype=np.float64), d, length)
+        return d, length
+
+    def energy(self, y: np.ndarray) -> float:
+        _, length = self._vectors_lengths(y)
         e = 0.5 * float(np.dot(self.stiffness, (length - self.rest) ** 2))
         return e + self._extra(y, False)[0]
 
     def energy_gradient(self, y: np.ndarray) -> tuple[float, np.ndarray]:
         """Energy and its (f, 3) gradient (minus the net force on each free vertex)."""
-        d = self.spring_vectors(y)
-        length = np.sqrt(np.einsum("ij,ij->i", d, d))
+        d, length = self._vectors_lengths(y)
         stretch = length - self.rest
         e = 0.5 * float(np.dot(self.stiffness, stretch**2))
         scale = self.stiffness * stretch / np.maximum(length, _TINY)
