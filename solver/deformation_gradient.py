@@ -185,7 +185,7 @@ class DeformationGradientSolver:
         without measurably moving anything else.
     anchor_weight : (n,) float array, optional
         Soft pins: extra pull of free vertices towards their fixed position.
-    multigrid : (prolongations, coarsest points), optional
+    multigrid : list of sparse matrices, optional
         Solve with conjugate gradients preconditioned by a multigrid V-cycle over these
         (restricted) prolongations instead of factorising: cheaper for one or two solves on
         large meshes, slower per solve.
@@ -197,7 +197,7 @@ class DeformationGradientSolver:
         target_rest: np.ndarray,
         fixed: np.ndarray,
         anchor_weight: np.ndarray | None = None,
-        multigrid: tuple[list, np.ndarray] | None = None,
+        multigrid: list | None = None,
     ) -> None:
         self.operator = operator
         lap = operator.laplacian().tocsr()
@@ -217,11 +217,11 @@ class DeformationGradientSolver:
             pull = pull + self.anchor
         self.matrix = sp.csr_matrix(lap_ff + sp.diags(pull))
         if multigrid is None:
-            self.factor = FactorizedSPD(self.matrix, target_rest[self.free])
+            self.factor = FactorizedSPD(self.matrix)
             self.multigrid = None
         else:
             self.factor = None
-            self.multigrid = MultigridPreconditioner(self.matrix, *multigrid)
+            self.multigrid = MultigridPreconditioner(self.matrix, multigrid)
 
     def solve(
         self,

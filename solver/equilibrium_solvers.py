@@ -97,7 +97,6 @@ def newton_raphson(
     max_seconds: float = np.inf,
     linear_solver: str = "direct",
     preconditioner: Preconditioner | None = None,
-    points: np.ndarray | None = None,
 ) -> tuple[np.ndarray, SolveStats]:
     """Newton-Raphson with the projected (positive semidefinite) Hessian and a line search.
 
@@ -112,8 +111,6 @@ def newton_raphson(
         ``"direct"`` factorises the assembled Hessian every iteration (SuperLU); ``"cg"`` solves
         the Newton system inexactly with conjugate gradients, preconditioned by
         ``preconditioner`` (Eisenstat-Walker forcing: loose far away, tighter near the end).
-    points : (f, 3) float array, optional
-        Free vertex positions, for a nested-dissection ordering of the direct solve.
     """
     stats = SolveStats(method=f"newton-{linear_solver}")
     y = np.array(y0, dtype=np.float64)
@@ -124,7 +121,7 @@ def newton_raphson(
         if gnorm <= gradient_tolerance or time.perf_counter() - stats.started > max_seconds:
             break
         if linear_solver == "direct":
-            p = _newton_direction_direct(energy, y, g, points)
+            p = _newton_direction_direct(energy, y, g)
         else:
             forcing = min(0.5, np.sqrt(gnorm / max(stats.trace[0][1], 1e-300)))
             p, inner = _conjugate_gradients(
@@ -146,13 +143,13 @@ def newton_raphson(
 
 
 def _newton_direction_direct(
-    energy: SpringEnergy, y: np.ndarray, g: np.ndarray, points: np.ndarray | None
+    energy: SpringEnergy, y: np.ndarray, g: np.ndarray
 ) -> np.ndarray:
     h = energy.hessian(y)
     # A tiny shift keeps floating parts (rigid motions) and flat directions factorable.
     shift = 1e-9 * float(h.diagonal().mean())
     h = h + sp.identity(h.shape[0], format="csc") * shift
-    factor = FactorizedSPD(h, points, block=3)
+    factor = FactorizedSPD(h, block=3)
     return -factor.solve(g.ravel()).reshape(g.shape)
 
 

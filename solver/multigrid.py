@@ -74,8 +74,6 @@ class MultigridPreconditioner:
     prolongations : list of sparse matrices
         ``P_l`` from level ``l + 1`` to level ``l`` (finest first), as from
         :func:`restricted_prolongations`.
-    coarsest_points : (c, 3) float array
-        Positions of the coarsest level's unknowns (for a nested-dissection ordering).
     degree : int
         Chebyshev smoothing steps before and after each coarse correction.
     smooth : bool
@@ -88,7 +86,6 @@ class MultigridPreconditioner:
         self,
         matrix: sp.spmatrix,
         prolongations: list[sp.csr_matrix],
-        coarsest_points: np.ndarray | None = None,
         degree: int = 2,
         smooth: bool = True,
     ) -> None:
@@ -102,7 +99,7 @@ class MultigridPreconditioner:
                 p = sp.csr_matrix(p - sp.diags(inv_d * (4.0 / 3.0) / high) @ (a @ p))
             self.levels.append(_Level(a, inv_d, p, p.T.tocsr(), (high / 30.0, high)))
             a = sp.csr_matrix(p.T @ a @ p)
-        self.coarse = FactorizedSPD(a.tocsc(), coarsest_points)
+        self.coarse = FactorizedSPD(a.tocsc())
         self.sizes = [lv.matrix.shape[0] for lv in self.levels] + [a.shape[0]]
 
     def __call__(self, rhs: np.ndarray) -> np.ndarray:

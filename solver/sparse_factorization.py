@@ -1,11 +1,15 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Factorising sparse symmetric positive definite matrices with SciPy's SuperLU.
 
-SciPy has no sparse Cholesky, and SuperLU's own orderings are slow on mesh matrices: at 164k
-vertices an edge Laplacian took 47 s to factor with MMD and 5.4 s with COLAMD. A geometric
-nested-dissection ordering (split the vertices by a plane through the median, number the
-separator last, recurse) brings that to 1.3 s plus about 0.3 s of ordering, with less fill
-(``bench/factorization_orderings.py`` measures it).
+SciPy has no sparse Cholesky; SuperLU in its symmetric mode, with no pivoting, stands in for
+one. The ordering decides fill and speed. SuperLU's multiple minimum degree on ``A + A^T`` has
+the least fill and factorises fastest on every matrix the solver builds, from 10k to 200k
+vertices (spring Laplacian of the 200k tube: 19.2M non-zeros and 1.3 s, against 27.1M and
+2.7 s with ordering for the geometric nested dissection below and 32.7M and 2.7 s for COLAMD;
+``bench/factorization_orderings.py``, docs/benchmarks.md). The nested dissection (split the
+vertices by a plane through the median, number the separator last, recurse) is kept as an
+option: long internal springs thicken its separators (2.5x the minimum degree's fill on the
+MakeHuman body).
 """
 
 from __future__ import annotations
@@ -89,18 +93,39 @@ class FactorizedSPD:
     ----------
     matrix : (n, n) sparse matrix
     points : (n, d) float array, optional
-        Node positions for a nested-dissection ordering; without them SuperLU's COLAMD is used.
+        Node positions, needed by the nested-dissection ordering only.
     block : int
         Unknowns per node (3 for a Hessian over vertex positions, vertex-major).
+    ordering : {"minimum_degree", "nested_dissection"}
+        Fill-reducing order: SuperLU's multiple minimum degree on ``A + A^T`` (the default:
+        least fill and fastest to factor on every spring Laplacian measured, 10k to 200k
+        vertices, ``bench/factorization_orderings.py``) or the geometric nested dissection of
+        :func:`nested_dissection_order` (needs ``points``).
     """
 
-    def __init__(self, matrix: sp.spmatrix, points: np.ndarray | None = None, block: int = 1):
+    def __init__(
+        self,
+        matrix: sp.spmatrix,
+        points: np.ndarray | None = None,
+        block: int = 1,
+        ordering: str = "minimum_degree",
+    ):
         matrix = sp.csc_matrix(matrix)
         self.shape = matrix.shape
-        if points is None:
+        if ordering == "minimum_degree":
             self._perm = None
-            self._lu = spla.splu(matrix, permc_spec="COLAMD", diag_pivot_thresh=0.0)
+            self._lu = spla.splu(
+                matrix,
+                permc_spec="MMD_AT_PLUS_A",
+                diag_pivot_thresh=0.0,
+                options={"SymmetricMode": True},
+            )
             return
+        if ordering != "nested_dissection" or points is None:
+            raise ValueError(
+                "ordering: expected 'minimum_degree', or 'nested_dissection' with points, "
+                f"got {ordering!r}" + (" without points" if points is None else "")
+            )
         coo = sp.triu(matrix, k=1).tocoo()
         nodes = np.stack([coo.row // block, coo.col // block], axis=1)
         order = nested_dissection_order(points, nodes)

@@ -74,7 +74,7 @@ class _FixedSet:
     gradient_solver: DeformationGradientSolver
     floating_parts: np.ndarray  # parts with no held vertex, placed by rigid alignment
     anchor: np.ndarray | None = None
-    grids: tuple | None = None
+    grids: list | None = None  # prolongations, when multigrid replaces the factors
     key: bytes = b""
     uses: int = 0
 
@@ -484,9 +484,7 @@ class Transfer:
         use_multigrid = self._use_multigrid(int(free.sum()))
         grids = None
         if use_multigrid:
-            prolongations, kept = restricted_prolongations(self.hierarchy, free)
-            coarsest = self.target_rest[self.hierarchy[-1].vertices[kept[-1]]]
-            grids = (prolongations, coarsest)
+            grids, _ = restricted_prolongations(self.hierarchy, free)
         preconditioner = None
         if layout.n_free and self.options["solver"] == "lbfgs":
             preconditioner = self._preconditioner(layout, grids)
@@ -561,8 +559,8 @@ class Transfer:
         shift = 1e-6 * float(lap.diagonal().mean())
         lap = lap + sp.identity(lap.shape[0], format="csc") * shift
         if grids is not None:
-            return MultigridPreconditioner(lap, *grids)
-        return FactorizedSPD(lap, self.target_rest[layout.free_index]).solve
+            return MultigridPreconditioner(lap, grids)
+        return FactorizedSPD(lap).solve
 
     def _stretch(
         self,
@@ -646,8 +644,7 @@ class Transfer:
             max_seconds=self.options["max_seconds"],
         )
         if self.options["solver"] == "newton":
-            points = self.target_rest[energy.layout.free_index]
-            y, stats = newton_raphson(energy, y0, tolerance, points=points, **caps)
+            y, stats = newton_raphson(energy, y0, tolerance, **caps)
         else:
             y, stats = lbfgs(energy, y0, tolerance, preconditioner, curvature=curvature, **caps)
         info.iterations += stats.iterations
