@@ -142,9 +142,7 @@ def newton_raphson(
     return y, stats.finish(e, gnorm, gradient_tolerance)
 
 
-def _newton_direction_direct(
-    energy: SpringEnergy, y: np.ndarray, g: np.ndarray
-) -> np.ndarray:
+def _newton_direction_direct(energy: SpringEnergy, y: np.ndarray, g: np.ndarray) -> np.ndarray:
     h = energy.hessian(y)
     # A tiny shift keeps floating parts (rigid motions) and flat directions factorable.
     shift = 1e-9 * float(h.diagonal().mean())

@@ -26,7 +26,7 @@ from .deformation_gradient import (
     deformation_gradients,
 )
 from .diagnostics import LevelReport, TransferInfo, inverted_triangles
-from .equilibrium_solvers import lbfgs, newton_raphson
+from .equilibrium_solvers import SolveStats, lbfgs, newton_raphson
 from .input_checks import check_pins, check_positions, check_ratio, check_tolerance
 from .mesh_hierarchy import build_hierarchy
 from .mesh_topology import PolygonMesh, polygon_mesh
@@ -48,6 +48,9 @@ COARSEST_LEVEL = 3000  # the multigrid's coarsest level is factorised
 # but its memory grows faster (2.2 against 1.7 GB at 400k): beyond, multigrid keeps within 4 GiB.
 MULTIGRID_MIN_FREE = 500_000
 INVERSION_REPAIR_BOOST = 30.0
+# The repair is first tried on a patch this many rings wider than its boosted region (the
+# rest held where it is): a repair that will not help is known for a tenth of a full re-solve.
+REPAIR_PATCH_RINGS = 6
 _CACHE_SIZE = 4
 
 
@@ -606,10 +609,11 @@ class Transfer:
         curvature = ()
         if info.warm_started and self._curvature[0] == curvature_key:
             curvature = self._curvature[1]
-        positions[free_index], curvature = self._minimize(
+        positions[free_index], stats = self._minimize(
             energy, y0, preconditioner, reference, info, stage, curvature
         )
-        self._curvature = curvature_key, curvature
+        self._settle(info, stats, reference, stage)
+        self._curvature = curvature_key, stats.curvature
         return self._place_floating(positions, guess, fixed_set)
 
     def _start_candidates(
@@ -635,9 +639,11 @@ class Transfer:
         info: TransferInfo,
         stage: str,
         curvature=(),
-    ) -> tuple[np.ndarray, list]:
-        """Run the chosen minimiser to the tolerance; record it in ``info``. Returns the
-        answer and L-BFGS's final curvature pairs (none from Newton-Raphson)."""
+    ) -> tuple[np.ndarray, SolveStats]:
+        """Run the chosen minimiser to the tolerance and report the stage in ``info``.
+
+        Returns the answer and the minimiser's statistics (L-BFGS's final curvature pairs
+        among them); :meth:`_settle` makes them the result's once the answer is kept."""
         tolerance = info.tolerance * reference
         caps = dict(
             max_iterations=self.options["max_iterations"],
@@ -648,9 +654,6 @@ class Transfer:
         else:
             y, stats = lbfgs(energy, y0, tolerance, preconditioner, curvature=curvature, **caps)
         info.iterations += stats.iterations
-        info.energy = stats.energy
-        info.relative_residual = stats.gradient_norm / reference
-        info.converged = stats.converged
         info.stages.append(
             LevelReport(
                 stage,
@@ -658,19 +661,26 @@ class Transfer:
                 energy.n_free,
                 stats.method,
                 stats.iterations,
-                info.relative_residual,
+                stats.gradient_norm / reference,
                 stats.seconds,
                 stats.converged,
                 [(t, g / reference) for t, g in stats.trace],
             )
         )
+        return y, stats
+
+    @staticmethod
+    def _settle(info: TransferInfo, stats: SolveStats, reference: float, stage: str) -> None:
+        """The kept answer's energy, residual and convergence become the result's."""
+        info.energy = stats.energy
+        info.relative_residual = stats.gradient_norm / reference
+        info.converged = stats.converged
         if not stats.converged:
             info.warnings.append(
                 f"the {stage} stopped at relative residual {info.relative_residual:.2e} "
                 f"(tolerance {info.tolerance:.0e}) after {stats.iterations} iterations"
                 + (" (line search stalled)" if stats.stalled else "")
             )
-        return y, stats.curvature
 
     def _repair_inversions(
         self,
@@ -688,6 +698,11 @@ class Transfer:
         triangle that the solve flipped but the guess did not (two rings of vertices), its
         weight is raised ``INVERSION_REPAIR_BOOST`` times and the solve resumed from the
         current answer. The repair is kept only if fewer triangles are inverted in all.
+
+        It is tried on a patch first (``REPAIR_PATCH_RINGS`` around the boosted region, all
+        else held): if the patch does not come out with fewer inverted triangles, the repair is
+        dropped there; otherwise the whole mesh is re-solved from the patch's answer, to the
+        tolerance. On the ICT face a discarded repair cost 0.2 s instead of 1.1 s.
         """
         valid = self.triangle_valid & ~shape.source_flipped
         flipped = inverted_triangles(
@@ -722,33 +737,63 @@ class Transfer:
         if remembered is not None:
             boosted |= remembered.weights > 1.0
         weights = np.where(boosted, INVERSION_REPAIR_BOOST, 1.0)
+        quadratic = op.laplacian(weights)
         layout = FreeLayout(
             self.springs.pairs,
             fixed_set.free,
             self.target_rest,
             anchor_weight=fixed_set.anchor,
-            quadratic=op.laplacian(weights),
+            quadratic=quadratic,
         )
         free_index = layout.free_index
         energy = self._energy(layout, shape, positions[free_index], weights)
         _, g_ref = energy.energy_gradient(self.target_rest[free_index])
         reference = energy.gradient_norm(g_ref)
+        # Kept only if fewer triangles stay flipped in all (new flips gone but others made
+        # would be no repair: ICT jawOpen once went 11 -> 12 that way, its worst error doubled).
+        before = self._count_inverted(positions, shape)
+        patch = region
+        for _ in range(REPAIR_PATCH_RINGS):
+            patch = patch | ((adjacency @ patch.astype(np.int8)) > 0)
+        patch &= fixed_set.free
+        # Held vertices stay where the solve left them; soft pins still pull to the target.
+        held_at = np.where(patch[:, None], self.target_rest, positions)
+        patch_layout = FreeLayout(
+            self.springs.pairs,
+            patch,
+            held_at,
+            anchor_weight=fixed_set.anchor,
+            quadratic=quadratic,
+        )
+        start = np.array(positions, copy=True)
+        if patch_layout.n_free:
+            patch_index = patch_layout.free_index
+            start[patch_index], _ = self._minimize(
+                self._energy(patch_layout, shape, positions[patch_index], weights),
+                positions[patch_index],
+                self._preconditioner(patch_layout, None),
+                reference,
+                info,
+                "repair (patch)",
+            )
+        if self._count_inverted(self._place_floating(start, guess, fixed_set), shape) >= before:
+            info.warnings.append("the inversion repair did not help and was discarded")
+            _lru_put(self._failed_repairs, attempt, True)
+            return positions
         # Refactorised with the boost: the fixed set's own preconditioner needed 41-54
         # iterations here against 22-30 (ICT face), more than a factorisation costs.
         preconditioner = self._preconditioner(layout, fixed_set.grids)
         repaired = np.array(positions, copy=True)
-        repaired[free_index], _ = self._minimize(
-            energy, positions[free_index], preconditioner, reference, info, "repair"
+        repaired[free_index], stats = self._minimize(
+            energy, start[free_index], preconditioner, reference, info, "repair"
         )
         repaired = self._place_floating(repaired, guess, fixed_set)
-        # Kept only if fewer triangles stay flipped in all (new flips gone but others made
-        # would be no repair: ICT jawOpen once went 11 -> 12 that way, its worst error doubled).
-        before = self._count_inverted(positions, shape)
         after = self._count_inverted(repaired, shape)
         if after >= before:
             info.warnings.append("the inversion repair did not help and was discarded")
             _lru_put(self._failed_repairs, attempt, True)
             return positions
+        self._settle(info, stats, reference, "repair")
         info.repaired_inversions = before - after
         _lru_put(self._repairs, key, _Repair(weights, layout, preconditioner))
         return repaired

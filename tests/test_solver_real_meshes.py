@@ -96,9 +96,9 @@ def test_forgetting_shapes_makes_a_repeat_cost_what_a_new_shape_costs(makehuman_
     remembered = t.solve(mouth)
     t.forget_shapes()
     again = t.solve(mouth)
-    assert [s.stage for s in first.info.stages] == ["solve", "repair"]
+    assert [s.stage for s in first.info.stages] == ["solve", "repair (patch)", "repair"]
     assert remembered.info.stages[0].stage == "solve (remembered repair)"
-    assert [s.stage for s in again.info.stages] == ["solve", "repair"]
+    assert [s.stage for s in again.info.stages] == ["solve", "repair (patch)", "repair"]
     assert again.info.iterations == first.info.iterations
     np.testing.assert_array_equal(again.positions, first.positions)
 
@@ -119,3 +119,18 @@ def test_ict_face_multigrid_agrees_with_the_factorised_solve(ict_face):
     assert runs[True].info.converged and runs[False].info.converged
     edge = Transfer(d["neutral"], d["subjects"][2], faces, internal=False).edge_scale
     assert np.abs(runs[True].positions - runs[False].positions).max() < 0.01 * edge
+
+
+def test_a_repair_that_does_not_help_is_dropped_after_its_patch_trial(ict_face):
+    """ICT jawOpen onto subject A: the springs fold lip slivers the repair cannot mend. The
+    patch trial says so, the whole mesh is not re-solved, and the result reports the solve
+    it kept (not the trial's residual)."""
+    d = ict_face
+    faces = Polygons(d["poly_sizes"], d["poly_indices"])
+    j = list(d["expr_names"]).index("jawOpen")
+    r = Transfer(d["neutral"], d["subjects"][0], faces).solve(d["expr_meshes_on_neutral"][j])
+    assert [s.stage for s in r.info.stages] == ["solve", "repair (patch)"]
+    assert "the inversion repair did not help and was discarded" in r.info.warnings
+    assert r.info.repaired_inversions == 0
+    assert r.info.relative_residual == r.info.stages[0].relative_residual
+    assert r.info.converged

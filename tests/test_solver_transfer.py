@@ -233,7 +233,7 @@ def test_a_solve_can_use_its_own_tolerance(tube_case):
     assert quick.info.tolerance == 1e-3 and full.info.tolerance == t.options["tolerance"]
     assert quick.info.converged and quick.info.relative_residual <= 1e-3
     assert quick.info.iterations < full.info.iterations
-    assert not any(stage.stage == "repair" for stage in quick.info.stages)
+    assert not any(stage.stage.startswith("repair") for stage in quick.info.stages)
     with pytest.raises(ValueError, match=r"tolerance: expected a number in \(0, 1\), got 0"):
         t.solve(c.source_deformed, tolerance=0)
 
