@@ -44,8 +44,9 @@ DEFAULT_REGULARIZATION = 0.03
 STRUT_CAST_VERTICES = 8000
 COARSEST_LEVEL = 3000  # the multigrid's coarsest level is factorised
 # "auto" switches multigrid on from this many free vertices. Measured (docs/benchmarks.md):
-# the factorised path is faster through 400k vertices (28.7 against 32.0 s for a first pose)
-# but its memory grows faster (2.2 against 1.7 GB at 400k): beyond, multigrid keeps within 4 GiB.
+# the factorised path is faster through the 400k tube (280k free; 23.8 against 30.8 s for a
+# first pose) but heavier (2.1 against 1.8 GB); about twice that size would take its factors
+# past 4 GiB, where multigrid's lighter memory has to decide (an extrapolation).
 MULTIGRID_MIN_FREE = 500_000
 INVERSION_REPAIR_BOOST = 30.0
 # The repair is first tried on a patch this many rings wider than its boosted region (the
@@ -777,9 +778,7 @@ class Transfer:
                 "repair (patch)",
             )
         if self._count_inverted(self._place_floating(start, guess, fixed_set), shape) >= before:
-            info.warnings.append("the inversion repair did not help and was discarded")
-            _lru_put(self._failed_repairs, attempt, True)
-            return positions
+            return self._drop_repair(info, attempt, positions)
         # Refactorised with the boost: the fixed set's own preconditioner needed 41-54
         # iterations here against 22-30 (ICT face), more than a factorisation costs.
         preconditioner = self._preconditioner(layout, fixed_set.grids)
@@ -790,13 +789,17 @@ class Transfer:
         repaired = self._place_floating(repaired, guess, fixed_set)
         after = self._count_inverted(repaired, shape)
         if after >= before:
-            info.warnings.append("the inversion repair did not help and was discarded")
-            _lru_put(self._failed_repairs, attempt, True)
-            return positions
+            return self._drop_repair(info, attempt, positions)
         self._settle(info, stats, reference, "repair")
         info.repaired_inversions = before - after
         _lru_put(self._repairs, key, _Repair(weights, layout, preconditioner))
         return repaired
+
+    def _drop_repair(self, info: TransferInfo, attempt: bytes, positions: np.ndarray) -> np.ndarray:
+        """Keep the unrepaired answer, say so, and do not try this repair again."""
+        info.warnings.append("the inversion repair did not help and was discarded")
+        _lru_put(self._failed_repairs, attempt, True)
+        return positions
 
     def _place_floating(
         self, positions: np.ndarray, guess: np.ndarray, fixed_set: _FixedSet
