@@ -10,6 +10,10 @@ its summary by then, but the crash would turn a green run into exit 139. Leaving
 ``os._exit`` after pytest returns keeps pytest's own exit code (1 for failures, 5 for no tests
 collected, which stays a failure).
 
+What pytest would tidy at exit is tidied before: tests/conftest.py removes Blender's
+temporary folders and unlocks pytest's base temporary folder (so that later runs keep only
+the last three, as pytest means to).
+
 It also points Blender's user folder at a fresh temporary directory before anything imports
 bpy: with ``__init__.py`` at the repository root, pytest imports the extension as a package
 while collecting, before any fixture runs, and bpy would otherwise use ``~/.config/blender``

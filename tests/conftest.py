@@ -46,6 +46,19 @@ def ict_face() -> dict:
     return load_shared("ict_facekit/ict_family.npz")
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _release_base_temporary(tmp_path_factory):
+    """Let later runs clean this run's base temporary folder up.
+
+    pytest keeps the last three ``pytest-N`` folders and deletes older ones at the start of a
+    run, but not one whose ``.lock`` is still there; it removes the lock at interpreter exit,
+    which scripts/run_pytest.py skips (os._exit). Every run used to leave its 400 MB folder
+    behind for good (20 of them, 8 GB, had piled up in /tmp).
+    """
+    yield
+    (tmp_path_factory.getbasetemp() / ".lock").unlink(missing_ok=True)
+
+
 def pytest_sessionfinish(session, exitstatus):
     # Blender unpacks the bundled SciPy wheels (about 120 MB) into the fresh user folder;
     # scripts/run_pytest.py leaves with os._exit, so nothing else would remove it.
