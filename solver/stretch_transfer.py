@@ -13,6 +13,7 @@ import hashlib
 import time
 from collections import OrderedDict
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -489,12 +490,21 @@ class Transfer:
         grids = None
         if use_multigrid:
             grids, _ = restricted_prolongations(self.hierarchy, free)
-        preconditioner = None
-        if layout.n_free and self.options["solver"] == "lbfgs":
-            preconditioner = self._preconditioner(layout, grids)
-        gradient_solver = DeformationGradientSolver(
-            self.gradient, self.target_rest, held, anchor_weight=anchor_dg, multigrid=grids
-        )
+        # The two factorisations are independent and SuperLU releases the GIL: side by side
+        # they took 1.5 instead of 2.3-2.5 s on the 200k tube (two cores).
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            gradient_job = pool.submit(
+                DeformationGradientSolver,
+                self.gradient,
+                self.target_rest,
+                held,
+                anchor_weight=anchor_dg,
+                multigrid=grids,
+            )
+            preconditioner = None
+            if layout.n_free and self.options["solver"] == "lbfgs":
+                preconditioner = self._preconditioner(layout, grids)
+            gradient_solver = gradient_job.result()
         held_parts = np.zeros(self.n_parts, dtype=bool)
         held_parts[self.part[held & self.mesh.vertex_used]] = True
         if anchor is not None:
