@@ -45,8 +45,8 @@ DEFAULT_REGULARIZATION = 0.03
 STRUT_CAST_VERTICES = 8000
 COARSEST_LEVEL = 3000  # the multigrid's coarsest level is factorised
 # "auto" switches multigrid on from this many free vertices. Measured (docs/benchmarks.md):
-# the factorised path is faster through the 400k tube (280k free; 23.8 against 30.8 s for a
-# first pose) but heavier (2.1 against 1.8 GB); about twice that size would take its factors
+# the factorised path is faster through the 400k tube (280k free; 15.0 against 24.0 s for a
+# first pose) but heavier (2.2 against 1.9 GB); about twice that size would take its factors
 # past 4 GiB, where multigrid's lighter memory has to decide (an extrapolation).
 MULTIGRID_MIN_FREE = 500_000
 INVERSION_REPAIR_BOOST = 30.0
