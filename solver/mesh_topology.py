@@ -139,6 +139,13 @@ class PolygonMesh:
         cols = np.concatenate([e[:, 1], e[:, 0]])
         return sp.csr_matrix((ones, (rows, cols)), shape=(n, n))
 
+    def grow(self, mask: np.ndarray, rings: int) -> np.ndarray:
+        """``mask`` (n,) of vertices, widened by ``rings`` rings of edge neighbours."""
+        grown = np.asarray(mask, dtype=bool)
+        for _ in range(rings):
+            grown = grown | ((self.adjacency @ grown.astype(np.int8)) > 0)
+        return grown
+
     @cached_property
     def components(self) -> tuple[int, np.ndarray]:
         """Connected parts along polygon edges: ``(count, label per vertex)``.

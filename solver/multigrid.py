@@ -29,9 +29,7 @@ class _Level:
     bounds: tuple[float, float]
 
 
-def restricted_prolongations(
-    levels: list[CoarseLevel], free: np.ndarray
-) -> tuple[list[sp.csr_matrix], list[np.ndarray]]:
+def restricted_prolongations(levels: list[CoarseLevel], free: np.ndarray) -> list[sp.csr_matrix]:
     """Prolongations between the free vertices of every level.
 
     Fixed vertices take no correction, so their rows go; so do the columns of coarse vertices
@@ -39,19 +37,17 @@ def restricted_prolongations(
     the prolongation has full column rank: keeping every column that still reached a free
     vertex once made coarse matrices exactly singular (two fixed coarse vertices reaching
     the free region through the same single vertex give parallel columns; ICT face).
-    Returns the matrices (finest first) and, per coarse level, the indices of its remaining
-    vertices among that level's vertices.
+    Returns the matrices, finest first.
     """
-    out, kept = [], []
+    out = []
     rows = np.flatnonzero(free)
     for level in levels:
         finer_free = np.zeros(level.prolongation.shape[0], dtype=bool)
         finer_free[rows] = True
         usable = np.flatnonzero(finer_free[level.kept])
         out.append(level.prolongation.tocsr()[rows][:, usable].tocsr())
-        kept.append(usable)
         rows = usable
-    return out, kept
+    return out
 
 
 def _spectral_bound(a: sp.csr_matrix, inverse_diagonal: np.ndarray) -> float:

@@ -489,7 +489,7 @@ class Transfer:
         use_multigrid = self._use_multigrid(int(free.sum()))
         grids = None
         if use_multigrid:
-            grids, _ = restricted_prolongations(self.hierarchy, free)
+            grids = restricted_prolongations(self.hierarchy, free)
         # The two factorisations are independent and SuperLU releases the GIL: side by side
         # they took 1.5 instead of 2.3-2.5 s on the 200k tube (two cores).
         with ThreadPoolExecutor(max_workers=2) as pool:
@@ -715,10 +715,8 @@ class Transfer:
         dropped there; otherwise the whole mesh is re-solved from the patch's answer, to the
         tolerance. On the ICT face a discarded repair cost 0.2 s instead of 1.1 s.
         """
-        valid = self.triangle_valid & ~shape.source_flipped
-        flipped = inverted_triangles(
-            positions, self.target_rest, self.triangles, shape.normal_maps, valid
-        ) & ~inverted_triangles(guess, self.target_rest, self.triangles, shape.normal_maps, valid)
+        inverted_now = self._inverted(positions, shape)
+        flipped = inverted_now & ~self._inverted(guess, shape)
         if not flipped.any() or self.options["regularization"] <= 0:
             return positions
         key = fixed_set.key + shape.digest
@@ -741,9 +739,7 @@ class Transfer:
             return positions
         region = np.zeros(self.n_vertices, dtype=bool)
         region[self.triangles[flipped].ravel()] = True
-        adjacency = self.mesh.adjacency
-        for _ in range(2):
-            region |= (adjacency @ region.astype(np.int8)) > 0
+        region = self.mesh.grow(region, 2)
         boosted = region[self.triangles[op.triangle_index]].any(axis=1)
         if remembered is not None:
             boosted |= remembered.weights > 1.0
@@ -762,11 +758,8 @@ class Transfer:
         reference = energy.gradient_norm(g_ref)
         # Kept only if fewer triangles stay flipped in all (new flips gone but others made
         # would be no repair: ICT jawOpen once went 11 -> 12 that way, its worst error doubled).
-        before = self._count_inverted(positions, shape)
-        patch = region
-        for _ in range(REPAIR_PATCH_RINGS):
-            patch = patch | ((adjacency @ patch.astype(np.int8)) > 0)
-        patch &= fixed_set.free
+        before = int(np.count_nonzero(inverted_now))
+        patch = self.mesh.grow(region, REPAIR_PATCH_RINGS) & fixed_set.free
         # Held vertices stay where the solve left them; soft pins still pull to the target.
         held_at = np.where(patch[:, None], self.target_rest, positions)
         patch_layout = FreeLayout(
@@ -820,15 +813,16 @@ class Transfer:
             return positions
         return align_parts(positions, guess, self.part, fixed_set.floating_parts)
 
-    def _count_inverted(self, positions: np.ndarray, shape: _Shape) -> int:
-        mask = inverted_triangles(
-            positions,
-            self.target_rest,
-            self.triangles,
-            shape.normal_maps,
-            self.triangle_valid & ~shape.source_flipped,
+    def _inverted(self, positions: np.ndarray, shape: _Shape) -> np.ndarray:
+        """Triangles turned against where the source turns them (those the source itself
+        turns inside out are not counted)."""
+        valid = self.triangle_valid & ~shape.source_flipped
+        return inverted_triangles(
+            positions, self.target_rest, self.triangles, shape.normal_maps, valid
         )
-        return int(np.count_nonzero(mask))
+
+    def _count_inverted(self, positions: np.ndarray, shape: _Shape) -> int:
+        return int(np.count_nonzero(self._inverted(positions, shape)))
 
 
 def transfer(
