@@ -15,7 +15,7 @@ from __future__ import annotations
 import bpy
 from bpy.app.handlers import persistent
 
-from . import api
+from . import api, batch
 from .blender_data import ratio_slider_worker, record_properties
 from .operators import (
     animation_operators,
@@ -44,7 +44,11 @@ def _forget_solver_setups(*_args) -> None:
     ratio_slider_worker.clear()
 
 
+_command = None  # the handle of the ``stretch_transfer`` command-line command
+
+
 def register() -> None:
+    global _command
     for module in _modules:
         for cls in module.classes:
             bpy.utils.register_class(cls)
@@ -52,9 +56,16 @@ def register() -> None:
         if register_properties is not None:
             register_properties()
     bpy.app.handlers.load_post.append(_forget_solver_setups)
+    # ``blender --command stretch_transfer ARGS`` runs batch.py with ARGS in this Blender, so a
+    # render farm's workers need not know where the extension is installed (Blender 4.2+).
+    _command = bpy.utils.register_cli_command("stretch_transfer", batch.command)
 
 
 def unregister() -> None:
+    global _command
+    if _command is not None:
+        bpy.utils.unregister_cli_command(_command)
+        _command = None
     if _forget_solver_setups in bpy.app.handlers.load_post:
         bpy.app.handlers.load_post.remove(_forget_solver_setups)
     for module in reversed(_modules):

@@ -425,6 +425,10 @@ class BatchRun:
         self.inside_blender = inside_blender
         self.work: list[TargetWork] = []
         self.t_start = time.perf_counter()
+        # Where the time went, for a technical director sizing a farm (docs/scale-out.md): the
+        # serial parts (opening and checking, reading and setting up, writing) and the solves,
+        # which run on the workers.
+        self.phases: dict[str, float] = {}
         self.output = args.output.resolve()
         self.output_is_input = False
         self.written = False
@@ -527,7 +531,9 @@ class BatchRun:
                     )
                 )
         everything = api.TransferPlan([key for plan in plans for key in plan.keys])
+        self.lap("read and set up")
         pending = everything.solve(workers=args.workers)
+        self.lap("solve keys")
         for item in pending:  # in the order planned: target after target
             work = next(w for w in self.work if w.target == item.target)
             work.keys.append(item)
@@ -551,6 +557,11 @@ class BatchRun:
                     f"{animation.seconds:.1f} s ({animation.frames_per_second:.2f} frames/s), "
                     f"largest relative residual {worst:.1e}"
                 )
+
+    def lap(self, phase: str) -> None:
+        """The time since the last phase ended is ``phase``'s."""
+        now = time.perf_counter()
+        self.phases[phase] = now - self.t_start - sum(self.phases.values())
 
     def say_key(self, target, pending) -> None:
         info = pending.info
@@ -628,6 +639,7 @@ class BatchRun:
             "output": str(self.output) if self.written else None,
             "blender": self.bpy.app.version_string,
             "seconds": time.perf_counter() - self.t_start,
+            "phase_seconds": self.phases,
             "keys": n_keys,
             "keys_per_second": n_keys / key_seconds if key_seconds > 0 else None,
             "targets": targets,
@@ -697,8 +709,9 @@ def _interrupt(number: int, _frame) -> None:
     raise Interrupted(number)
 
 
-def run(argv: list[str], inside_blender: bool) -> int:
-    """Do the whole batch job; returns the exit code (messages already printed)."""
+def run(arguments: list[str], inside_blender: bool) -> int:
+    """Do the whole batch job for this script's ``arguments``; returns the exit code (messages
+    already printed)."""
     api = None
     try:
         try:
@@ -709,7 +722,7 @@ def run(argv: list[str], inside_blender: bool) -> int:
             ) from None
         api = load_api(bpy)
         try:
-            args = parse_arguments(api, script_arguments(argv, inside_blender))
+            args = parse_arguments(api, arguments)
         except SystemExit as leave:  # --help
             return int(leave.code or 0)
     except BatchError as error:
@@ -744,8 +757,11 @@ def run_once(bpy, api, args: argparse.Namespace, inside_blender: bool, task=None
             output = run_state.output
             run_state.output_is_input = output.exists() and os.path.samefile(output, scene)
             run_state.check_inputs()
+            run_state.lap("open and check")
             run_state.solve()
+            run_state.lap("animation")
             run_state.write()
+            run_state.lap("write")
         except api.StretchTransferError as error:
             raise BatchError(exit_code_for(api, error), str(error)) from None
         finally:
@@ -942,27 +958,42 @@ def job_summary(api, job, args: argparse.Namespace) -> int:
     return next((code for code in codes if code), EXIT_MISSING)
 
 
-def main() -> None:
-    inside_blender = "bpy" in sys.modules  # Blender imports it before running --python
+def run_guarded(arguments: list[str], inside_blender: bool) -> int:
+    """:func:`run`, with SIGINT and SIGTERM stopping it cleanly; the exit code."""
     # SIGTERM (what a render farm sends) stops the run as SIGINT does: by an exception, so that
     # every temporary file and folder is removed on the way out.
-    for number in (signal.SIGINT, signal.SIGTERM):
+    previous = {number: signal.getsignal(number) for number in (signal.SIGINT, signal.SIGTERM)}
+    for number in previous:
         signal.signal(number, _interrupt)
     try:
-        code = run(sys.argv, inside_blender)
+        code = run(arguments, inside_blender)
     except Interrupted as stop:  # a second signal, before run() could answer
         code = EXIT_INTERRUPTED + stop.number
     finally:
-        for number in (signal.SIGINT, signal.SIGTERM):  # nothing stops the clean-up
+        for number in previous:  # nothing stops the clean-up
             signal.signal(number, signal.SIG_IGN)
     sys.stdout.flush()
     sys.stderr.flush()
+    while _temporary_folders:  # the extension stays loaded; only its link is removed
+        shutil.rmtree(_temporary_folders.pop(), ignore_errors=True)
+    for number, handler in previous.items():
+        signal.signal(number, handler)
+    return code
+
+
+def command(arguments: list[str]) -> int:
+    """Blender's ``blender --command stretch_transfer ARGUMENTS`` (the extension registers it):
+    this script's run in the Blender it is installed in, wherever that is; the exit code."""
+    return run_guarded(list(arguments), inside_blender=True)
+
+
+def main() -> None:
+    inside_blender = "bpy" in sys.modules  # Blender imports it before running --python
+    code = run_guarded(script_arguments(sys.argv, inside_blender), inside_blender)
     if not inside_blender:  # Blender's shutdown, skipped below, would remove its session folder
         session = Path(sys.modules["bpy"].app.tempdir) if "bpy" in sys.modules else None
         if session is not None and session.name.startswith("blender_"):
-            _temporary_folders.append(session)
-    while _temporary_folders:  # the extension stays loaded; only its link is removed
-        shutil.rmtree(_temporary_folders.pop(), ignore_errors=True)
+            shutil.rmtree(session, ignore_errors=True)
     if inside_blender:
         sys.exit(code)
     # The bpy module (4.2) can crash in Python's shutdown once add-on properties with Python

@@ -15,7 +15,7 @@ from test_batch import error_lines, key_names, open_blend, run_batch, succeeded
 
 pytestmark = pytest.mark.blender
 
-TIMES = ("seconds", "keys_per_second", "frames_per_second")
+TIMES = ("seconds", "phase_seconds", "keys_per_second", "frames_per_second")
 
 
 @pytest.fixture(scope="module")
@@ -234,3 +234,18 @@ def test_keys_solved_on_two_threads_equal_those_solved_on_one(job_folder, bpy_mo
         outputs[workers] = key_positions(bpy_module, out)
     # The source's Basis and two keys, and each target's Basis and two transferred keys.
     assert len(outputs["1"]) == 12 and outputs["1"] == outputs["2"]
+
+
+def test_blenders_own_command_runs_a_task_in_the_blender_it_is_installed_in(
+    job_folder, extension, bpy_module
+):
+    """``blender --command stretch_transfer ARGS``: the extension registers the command (what a
+    farm's workers run); its callback is batch.py in the running Blender."""
+    assert extension._command is not None  # bpy.utils.register_cli_command's handle
+    tasks = [dict(THREE_TASKS[1], output="out/command-villain.blend")]
+    job = write_job(job_folder, tasks, "command.json")
+    code = extension.batch.command(["--job", str(job), "--task", "villain", "--quiet"])
+    assert code == 0
+    objects = open_blend(bpy_module, job_folder / "out" / "command-villain.blend")
+    assert key_names(objects["Villain"]) == ["Smile"]
+    assert extension.batch.command(["--job", str(job), "--task", "nobody", "--quiet"]) == 2
