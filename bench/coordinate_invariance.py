@@ -37,11 +37,9 @@ from solver.local_frames import (
     SMOOTHING_LENGTH,
     RotationField,
     dead_zone_factor,
-    polar_rotations,
     rest_rotation_field,
-    rotation_angles,
-    scale_rotations,
 )
+from solver.matrices_3x3 import polar_rotations, rotation_angles, scale_rotations
 from solver.mesh_geometry import spring_lengths
 from solver.sparse_factorization import FactorizedSPD
 from solver.spring_energy import SpringEnergy

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from .matrices_3x3 import inverse_3x3, scale_rotations
 from .mesh_geometry import triangle_edges
 from .multigrid import MultigridPreconditioner, conjugate_gradients
 from .sparse_factorization import FactorizedSPD
@@ -40,26 +41,6 @@ def deformation_gradients(
     return q
 
 
-def inverse_3x3(m: np.ndarray) -> np.ndarray:
-    """Inverses of (t, 3, 3) matrices by their adjugates (several times faster than LAPACK
-    for many small matrices). Singular ones give infinities; callers pass regular ones.
-    """
-    cof = cofactor_3x3(m)
-    det = np.einsum("tij,tij->t", m, cof) / 3.0
-    return np.transpose(cof, (0, 2, 1)) / det[:, None, None]
-
-
-def cofactor_3x3(m: np.ndarray) -> np.ndarray:
-    """(t, 3, 3) cofactor matrices: ``cof(M) = det(M) M^-T``."""
-    c = np.empty_like(m)
-    for i in range(3):
-        i1, i2 = (i + 1) % 3, (i + 2) % 3
-        for j in range(3):
-            j1, j2 = (j + 1) % 3, (j + 2) % 3
-            c[:, i, j] = m[:, i1, j1] * m[:, i2, j2] - m[:, i1, j2] * m[:, i2, j1]
-    return c
-
-
 class GradientPowers:
     """``Q**p`` for any power ``p`` from one polar decomposition ``Q = R S`` of (t, 3, 3) ``q``:
     rotate by ``p`` times the angle of ``R``, stretch by ``S**p``. Interpolates (0 < p < 1)
@@ -81,33 +62,12 @@ class GradientPowers:
         if power == 1.0:
             return self.q
         stretch = np.transpose(self.vt, (0, 2, 1)) @ (self.sigma[:, :, None] ** power * self.vt)
-        return _rotation_power(self.rotation, power) @ stretch
+        return scale_rotations(self.rotation, power) @ stretch
 
 
 def gradient_power(q: np.ndarray, power: float) -> np.ndarray:
     """``Q**power`` (see :class:`GradientPowers`)."""
     return q if power == 1.0 else GradientPowers(q)(power)
-
-
-def _rotation_power(r: np.ndarray, power: float) -> np.ndarray:
-    cos = np.clip((np.trace(r, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
-    angle = np.arccos(cos)
-    axis = np.stack([r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]], 1)
-    norm = np.linalg.norm(axis, axis=1)
-    # Near 180 degrees the skew part vanishes; take the axis from the symmetric part instead.
-    near_pi = norm < 1e-6
-    if near_pi.any():
-        sym = (r[near_pi] + np.eye(3)) / 2.0
-        col = np.argmax(np.linalg.norm(sym, axis=1), axis=1)
-        axis[near_pi] = sym[np.arange(len(col)), :, col]
-        norm[near_pi] = np.linalg.norm(axis[near_pi], axis=1)
-    axis = axis / np.where(norm > 0, norm, 1.0)[:, None]
-    theta = power * angle
-    k = np.zeros_like(r)
-    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -axis[:, 2], axis[:, 1], -axis[:, 0]
-    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = axis[:, 2], -axis[:, 1], axis[:, 0]
-    s, c = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
-    return np.eye(3) + s * k + (1.0 - c) * (k @ k)
 
 
 class GradientOperator:

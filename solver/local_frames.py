@@ -33,7 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .deformation_gradient import GradientOperator, cofactor_3x3, deformation_gradients
+from .deformation_gradient import GradientOperator, deformation_gradients
+from .matrices_3x3 import polar_rotations, rotation_angles, scale_rotations
 from .mesh_hierarchy import CoarseLevel
 from .sparse_factorization import FactorizedSPD
 
@@ -88,75 +89,6 @@ class RotationField:
         if v.any():
             out[v] = np.einsum("vij,vj->vi", self.vertex[v], offsets[v])
         return out
-
-
-def polar_rotations(m: np.ndarray) -> np.ndarray:
-    """Nearest rotations (det +1) to (k, 3, 3) matrices: their orthogonal polar factors.
-
-    Higham's scaled Newton iteration ``X <- (g X + X^-T / g) / 2`` converges in a handful of
-    steps for the well-conditioned matrices met here and costs elementwise arithmetic only,
-    less than a batched singular value decomposition; matrices with a non-positive
-    determinant, or that do not settle, take the decomposition instead.
-    """
-    m = np.asarray(m, dtype=np.float64)
-    k = len(m)
-    out = np.empty_like(m)
-    flat = m.reshape(k, 9)
-    det = np.einsum("ki,ki->k", flat, cofactor_3x3(m).reshape(k, 9)) / 3.0
-    size = np.einsum("ki,ki->k", flat, flat)
-    newton = np.flatnonzero(det > 1e-9 * np.maximum(size, 1e-300) ** 1.5)
-    x = m[newton]
-    for _ in range(30):
-        cof = cofactor_3x3(x).reshape(-1, 9)
-        xf = x.reshape(-1, 9)
-        d = np.einsum("ki,ki->k", xf, cof) / 3.0
-        inverse_t = cof / d[:, None]
-        gamma = np.sqrt(
-            np.sqrt(np.einsum("ki,ki->k", inverse_t, inverse_t) / np.einsum("ki,ki->k", xf, xf))
-        )
-        x_next = 0.5 * (gamma[:, None] * xf + inverse_t / gamma[:, None])
-        change = float(np.abs(x_next - xf).max(initial=0.0))
-        x = x_next.reshape(-1, 3, 3)
-        if change < 1e-12:
-            break
-    error = np.abs(np.transpose(x, (0, 2, 1)) @ x - np.eye(3)).reshape(-1, 9).max(axis=1)
-    settled = error < 1e-10
-    out[newton[settled]] = x[settled]
-    rest = np.ones(k, dtype=bool)
-    rest[newton[settled]] = False
-    if rest.any():
-        u, _, vt = np.linalg.svd(m[rest])
-        flip = np.linalg.det(u @ vt) < 0
-        u[flip, :, 2] *= -1.0
-        out[rest] = u @ vt
-    return out
-
-
-def rotation_angles(r: np.ndarray) -> np.ndarray:
-    """Angles (radians) of (k, 3, 3) rotations."""
-    cos = (np.trace(r, axis1=1, axis2=2) - 1.0) / 2.0
-    return np.arccos(np.clip(cos, -1.0, 1.0))
-
-
-def scale_rotations(r: np.ndarray, factor: np.ndarray) -> np.ndarray:
-    """Rotations about the same axes by ``factor`` times the angle (0 gives the identity)."""
-    angle = rotation_angles(r)
-    axis = np.stack([r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]], 1)
-    norm = np.linalg.norm(axis, axis=1)
-    # Near 180 degrees the skew part vanishes; take the axis from the symmetric part instead.
-    near_pi = (norm < 1e-6) & (angle > 3.0)
-    if near_pi.any():
-        sym = (r[near_pi] + np.eye(3)) / 2.0
-        col = np.argmax(np.linalg.norm(sym, axis=1), axis=1)
-        axis[near_pi] = sym[np.arange(len(col)), :, col]
-        norm[near_pi] = np.linalg.norm(axis[near_pi], axis=1)
-    axis = axis / np.where(norm > 0, norm, 1.0)[:, None]
-    theta = factor * angle
-    k = np.zeros_like(r)
-    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -axis[:, 2], axis[:, 1], -axis[:, 0]
-    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = axis[:, 2], -axis[:, 1], axis[:, 0]
-    s, c = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
-    return np.eye(3) + s * k + (1.0 - c) * (k @ k)
 
 
 def dead_zone_factor(angle: np.ndarray, dead_zone_degrees: tuple[float, float]) -> np.ndarray:

@@ -19,9 +19,10 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from .deformation_gradient import GradientOperator, cofactor_3x3, deformation_gradients
+from .deformation_gradient import GradientOperator, deformation_gradients
 from .diagnostics import inverted_triangles
 from .local_frames import RotationField, rest_rotation_field
+from .matrices_3x3 import cofactor_3x3
 from .mesh_geometry import spring_lengths, triangle_normals
 from .mesh_hierarchy import build_hierarchy
 from .mesh_topology import PolygonMesh, polygon_mesh
