@@ -35,6 +35,7 @@ import scipy.sparse as sp
 
 from .deformation_gradient import GradientOperator, deformation_gradients
 from .matrices_3x3 import polar_rotations, rotation_angles, scale_rotations
+from .mesh_geometry import triangle_normals
 from .mesh_hierarchy import CoarseLevel
 from .sparse_factorization import FactorizedSPD
 
@@ -44,6 +45,14 @@ SMOOTHING_LENGTH = 0.07
 # Rotations (of the smoothed field) below the first angle are read as differences of build and
 # dropped; above the second they are kept whole; between, the angle is scaled by a smoothstep.
 DEAD_ZONE_DEGREES = (10.0, 20.0)
+# The fine diffusion is solved on the coarsest level with this many edges per diffusion length.
+DIFFUSION_EDGES_PER_LENGTH = 8.0
+# The probe for a target that is turned nowhere: a level this coarse, and what share of the
+# dead zone's lower angle its largest rotation must stay below. The coarse field is read a
+# few degrees off the fine one at most, and the dead zone's ramp keeps only a small share of
+# an angle just above its lower end, so a turn the probe misses is at most a degree or so.
+PROBE_EDGES_PER_LENGTH = 2.0
+PROBE_SHARE = 0.8
 
 
 @dataclass(frozen=True)
@@ -130,42 +139,43 @@ def rest_rotation_field(
         See :func:`dead_zone_factor`.
     hierarchy : list of CoarseLevel, optional
         The target's mesh hierarchy: on a mesh fine enough that a coarse level still resolves
-        the diffusion length (:func:`diffusion_space`), the diffusion is solved in that
+        the diffusion length (:func:`coarse_level`), the diffusion is solved in that
         level's space (its Galerkin projection), as good for a field that smooth and a
-        fraction of the cost of factorising the fine mesh.
+        fraction of the cost of factorising the fine mesh; and a coarser level that still
+        resolves it tells cheaply when no part is turned at all (the unturned field is
+        returned without the fine solve).
     """
-    n = len(target_rest)
-    t_all = len(triangles)
-    usable = np.zeros(t_all, dtype=bool)
-    usable[gradient.triangle_index] = True
-    area = np.zeros(t_all)
-    area[gradient.triangle_index] = gradient.area
-    q = deformation_gradients(source_rest, target_rest, triangles, usable)
-    corner_weights = sp.csr_matrix(
-        (np.repeat(area / 3.0, 3), (triangles.ravel(), np.repeat(np.arange(t_all), 3))),
-        shape=(n, t_all),
+    length = smoothing_length * np.sqrt(float(gradient.area.sum()))
+    levels = list(hierarchy)
+    # A target in the source's own pose (the common case) has no part turned by as much as
+    # the dead zone: a coarse level that still resolves the diffusion length shows that for a
+    # fraction of the fine solve's cost, and the fine solve is skipped.
+    probe = coarse_level(levels, target_rest, length, PROBE_EDGES_PER_LENGTH)
+    if probe is not None:
+        vs, tri = levels[probe].vertices, levels[probe].triangles
+        coarse_source, coarse_target = source_rest[vs], target_rest[vs]
+        source_area = np.linalg.norm(triangle_normals(coarse_source, tri), axis=1)
+        coarse_gradient = GradientOperator(
+            coarse_target, tri, usable=source_area > 1e-12 * source_area.mean()
+        )
+        coarse_vertex, coarse_mass = smoothed_rotations(
+            coarse_source, coarse_target, tri, coarse_gradient, coarse_gradient.laplacian(), length
+        )
+        probe_base = bulk_rotation(coarse_vertex, coarse_mass, np.radians(dead_zone_degrees[0]))
+        if probe_base is None and rotation_angles(coarse_vertex).max(initial=0.0) < np.radians(
+            PROBE_SHARE * dead_zone_degrees[0]
+        ):
+            return unturned_field(len(target_rest), len(triangles))
+    chosen = coarse_level(levels, target_rest, length, DIFFUSION_EDGES_PER_LENGTH)
+    vertex, mass = smoothed_rotations(
+        source_rest,
+        target_rest,
+        triangles,
+        gradient,
+        laplacian,
+        length,
+        space=None if chosen is None else prolongation_to(levels, chosen),
     )
-    mass = np.asarray(corner_weights.sum(axis=1)).ravel()
-    weighted = corner_weights @ q.reshape(t_all, 9)
-    has_area = mass > 0
-    mean = np.zeros((n, 9))
-    mean[has_area] = weighted[has_area] / mass[has_area, None]
-    mean[~has_area] = np.eye(3).ravel()
-    length = smoothing_length * np.sqrt(float(area.sum()))
-    if length > 0 and has_area.any():
-        # Heat diffusion: (M + h^2 K) X = M X0, with the lumped mass M; loose vertices keep
-        # their identity.
-        mass_matrix = sp.diags(mass + ~has_area)
-        rhs = (mass + ~has_area)[:, None] * mean
-        system = mass_matrix + length**2 * laplacian
-        p = diffusion_space(list(hierarchy), target_rest, length)
-        if p is None:
-            mean = FactorizedSPD(system).solve(rhs)
-        else:
-            coarse_system = p.T @ system @ p
-            mean = p @ FactorizedSPD(coarse_system).solve(p.T @ rhs)
-    vertex = polar_rotations(mean.reshape(n, 3, 3))
-    vertex[~has_area] = np.eye(3)
     base = bulk_rotation(vertex, mass, np.radians(dead_zone_degrees[0]))
     if base is not None:
         vertex = vertex @ base.T
@@ -176,8 +186,10 @@ def rest_rotation_field(
     if base is not None:
         vertex = vertex @ base
         vertex_turned[:] = True
+    usable = np.zeros(len(triangles), dtype=bool)
+    usable[gradient.triangle_index] = True
     triangle_turned = vertex_turned[triangles].any(axis=1) & usable
-    triangle = np.broadcast_to(np.eye(3), (t_all, 3, 3)).copy()
+    triangle = np.broadcast_to(np.eye(3), (len(triangles), 3, 3)).copy()
     if triangle_turned.any():
         triangle[triangle_turned] = polar_rotations(vertex[triangles[triangle_turned]].sum(axis=1))
     degrees = np.degrees(keep * angle)
@@ -211,24 +223,87 @@ def bulk_rotation(rotations: np.ndarray, mass: np.ndarray, within: float) -> np.
     return polar_rotations((mass[members] @ flat[members]).reshape(1, 3, 3))[0]
 
 
-def diffusion_space(
-    levels: list[CoarseLevel], positions: np.ndarray, length: float, edges_per_length: float = 8.0
-) -> sp.csr_matrix | None:
-    """Prolongation from the coarsest level of a mesh hierarchy whose edges are still at most
+def smoothed_rotations(
+    source_rest: np.ndarray,
+    target_rest: np.ndarray,
+    triangles: np.ndarray,
+    gradient: GradientOperator,
+    laplacian: sp.spmatrix,
+    length: float,
+    space: sp.spmatrix | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation at every vertex of the source-to-target gradients diffused over ``length``,
+    and each vertex's lumped mass.
+
+    The diffusion, ``(M + h^2 K) X = M X0`` with the lumped mass ``M``, is solved in the
+    coarse ``space`` (a prolongation, by Galerkin projection) when one is given. Loose
+    vertices keep the identity.
+    """
+    n = len(target_rest)
+    t_all = len(triangles)
+    usable = np.zeros(t_all, dtype=bool)
+    usable[gradient.triangle_index] = True
+    area = np.zeros(t_all)
+    area[gradient.triangle_index] = gradient.area
+    q = deformation_gradients(source_rest, target_rest, triangles, usable)
+    corner_weights = sp.csr_matrix(
+        (np.repeat(area / 3.0, 3), (triangles.ravel(), np.repeat(np.arange(t_all), 3))),
+        shape=(n, t_all),
+    )
+    mass = np.asarray(corner_weights.sum(axis=1)).ravel()
+    weighted = corner_weights @ q.reshape(t_all, 9)
+    has_area = mass > 0
+    mean = np.zeros((n, 9))
+    mean[has_area] = weighted[has_area] / mass[has_area, None]
+    mean[~has_area] = np.eye(3).ravel()
+    if length > 0 and has_area.any():
+        lumped = mass + ~has_area
+        system = sp.diags(lumped) + length**2 * laplacian
+        rhs = lumped[:, None] * mean
+        if space is None:
+            mean = FactorizedSPD(system).solve(rhs)
+        else:
+            mean = space @ FactorizedSPD(space.T @ system @ space).solve(space.T @ rhs)
+    vertex = polar_rotations(mean.reshape(n, 3, 3))
+    vertex[~has_area] = np.eye(3)
+    return vertex, mass
+
+
+def unturned_field(n_vertices: int, n_triangles: int) -> RotationField:
+    """The field of a target no part of which is turned: the world-axis transfer everywhere."""
+    return RotationField(
+        np.broadcast_to(np.eye(3), (n_vertices, 3, 3)).copy(),
+        np.broadcast_to(np.eye(3), (n_triangles, 3, 3)).copy(),
+        np.zeros(n_vertices, dtype=bool),
+        np.zeros(n_triangles, dtype=bool),
+        np.zeros(n_vertices),
+    )
+
+
+def coarse_level(
+    levels: list[CoarseLevel], positions: np.ndarray, length: float, edges_per_length: float
+) -> int | None:
+    """Index of the coarsest level of a mesh hierarchy whose edges are still at most
     ``length / edges_per_length`` long (None if no coarse level is that fine).
 
-    A diffusion over ``length`` resolved by that many edges loses nothing worth keeping in
-    the coarse space, and solving there costs a fraction of a factorisation of a large mesh.
+    A diffusion over ``length`` resolved by that many edges loses nothing worth keeping on
+    that level, and solving there costs a fraction of a factorisation of a large mesh.
     """
     chosen = None
-    chain = None
-    for level in levels:
-        chain = level.prolongation if chain is None else chain @ level.prolongation
+    for index, level in enumerate(levels):
         corners = positions[level.vertices][level.triangles]
         if not len(corners):
             break
         edges = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2)
         if float(edges.mean()) * edges_per_length > length:
             break
-        chosen = chain
-    return None if chosen is None else sp.csr_matrix(chosen)
+        chosen = index
+    return chosen
+
+
+def prolongation_to(levels: list[CoarseLevel], index: int) -> sp.csr_matrix:
+    """Prolongation from level ``index`` of a hierarchy to the fine mesh."""
+    chain = levels[0].prolongation
+    for level in levels[1 : index + 1]:
+        chain = chain @ level.prolongation
+    return sp.csr_matrix(chain)

@@ -114,3 +114,19 @@ def test_a_turned_target_is_still_an_exact_similarity():
     assert result.info.turned_triangles == 0
     scale = np.linalg.norm(expected - target, axis=1).max()
     assert np.abs(result.positions - expected).max() < 1e-3 * scale
+
+
+@pytest.mark.parametrize("pose_degrees", [0.5, 12.0, 16.0, 30.0])
+def test_the_coarse_probe_gives_the_field_the_fine_solve_gives(pose_degrees, monkeypatch):
+    """On a mesh with a hierarchy, a coarse probe skips the fine field for a target turned
+    nowhere: the field it gives is the fine one, on either side of the dead zone."""
+    from solver import local_frames
+
+    case = cross_pose_limb_case(9000, pose_degrees=pose_degrees)
+    probed = Transfer(case.source_rest, case.target_rest, case.faces).setup
+    assert probed.hierarchy, "the case must be large enough for the probe to run"
+    monkeypatch.setattr(local_frames, "PROBE_SHARE", 0.0)  # the probe never skips
+    fine = Transfer(case.source_rest, case.target_rest, case.faces).setup.frames
+    for name in ("vertex", "triangle", "vertex_turned", "triangle_turned", "vertex_degrees"):
+        assert np.array_equal(getattr(probed.frames, name), getattr(fine, name)), name
+    assert fine.any_turned == (pose_degrees > 14.0)
