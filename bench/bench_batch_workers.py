@@ -132,18 +132,23 @@ def main() -> None:
         job.write_text(json.dumps({"format": "stretch-transfer-job", "version": 1, "tasks": tasks}))
         seconds: dict[str, list[float]] = {}
         digests: dict[str, set[str]] = {}
+        # Seconds of each phase of batch.py (its report's phase_seconds), summed over the files.
+        phases: dict[str, dict[str, list[float]]] = {}
         for _ in range(args.rounds):
             for workers in (1, 2):
                 label = f"one run per file, {workers} thread{'s' * (workers > 1)}"
                 total = 0.0
                 for blend, source, targets in files:
                     out = folder / "out" / f"{blend.stem}-{workers}.blend"
+                    report = folder / "out" / f"{blend.stem}-{workers}.json"
                     total += run(
                         [blend, "--source", source, "--target", *targets, "--all-keys",
-                         "--workers", workers, "--output", out, "--quiet"],
+                         "--workers", workers, "--output", out, "--report", report, "--quiet"],
                         env,
                     )  # fmt: skip
                     digests.setdefault(blend.stem, set()).add(key_digest(out))
+                    for phase, spent in json.loads(report.read_text())["phase_seconds"].items():
+                        phases.setdefault(label, {}).setdefault(phase, []).append(spent)
                 seconds.setdefault(label, []).append(total)
                 label = f"job of 4 tasks, {workers} process{'es' * (workers > 1)}"
                 seconds.setdefault(label, []).append(
@@ -166,6 +171,16 @@ def main() -> None:
         "speedup_threads": speedup("one run per file, 1 thread", "one run per file, 2 threads"),
         "speedup_processes": speedup("job of 4 tasks, 1 process", "job of 4 tasks, 2 processes"),
         "same_keys_every_run": True,
+        # Per round, each phase's seconds summed over both files (the median over rounds).
+        "phase_seconds": {
+            label: {
+                phase: statistics.median(
+                    sum(values[r * len(files) : (r + 1) * len(files)]) for r in range(args.rounds)
+                )
+                for phase, values in by_phase.items()
+            }
+            for label, by_phase in phases.items()
+        },
         "cores": os.cpu_count(),
     }
     print(json.dumps(result, indent=1))

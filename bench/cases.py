@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -112,6 +113,77 @@ def crosspose(group: str, indices=None) -> list[TransferCase]:
     ]
 
 
+# Rest poses and source poses of the rig (makehuman_crosspose_dev.npz's pose_spec_json) put
+# together: the source bends a joint above, at or below the target's turned one.
+COMPOSED_POSES = (
+    ("t_pose", "torso_bend"),
+    ("arms_raised_front", "torso_bend"),
+    ("head_down", "torso_bend"),
+    ("arms_raised_front", "head_down"),
+    ("head_down", "right_arm_lifted"),
+    ("t_pose", "knee_left_bent"),
+)
+
+
+def _axis_angle(axis, degrees: float) -> np.ndarray:
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    angle = np.radians(degrees)
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
+def composed(targets=(1, 2), pairs=COMPOSED_POSES) -> list[TransferCase]:
+    """Cross-pose cases posed here with MakeHuman's rig (makehuman_rig_dev.npz): body 0 in
+    its rest takes pose B; body k stands in rest pose A; the reference is body k in A, then
+    B (each bone's local rotation A after B), all by linear blend skinning with the rig's own
+    weights and each body's own joints."""
+    base = SHARED / "makehuman"
+    paths = [base / n for n in ("makehuman_dev.npz", "makehuman_rig_dev.npz")]
+    paths.append(base / "makehuman_crosspose_dev.npz")
+    if not all(p.exists() for p in paths):
+        return []
+    bodies, rig = np.load(paths[0]), np.load(paths[1])
+    spec = json.loads(str(np.load(paths[2])["pose_spec_json"]))
+    bones = [str(b) for b in rig["bone_names"]]
+    parent = rig["bone_parent"]
+    weights = np.zeros((len(bodies["rest"][0]), len(bones)))
+    np.add.at(weights, (rig["weight_vertex"], rig["weight_bone"]), rig["weight_value"])
+    faces = Polygons(bodies["poly_sizes"], bodies["poly_indices"])
+
+    def skin(body: int, points: np.ndarray, *poses: str) -> np.ndarray:
+        heads = rig["bone_head"][body].astype(np.float64)
+        world: list[np.ndarray] = []
+        for b, bone in enumerate(bones):
+            local = np.eye(3)
+            for pose in poses:
+                if bone in spec[pose]:
+                    local = local @ _axis_angle(*spec[pose][bone])
+            m = np.eye(4)
+            m[:3, :3] = local
+            m[:3, 3] = heads[b] - local @ heads[b]
+            world.append(m if parent[b] < 0 else world[parent[b]] @ m)
+        blended = np.einsum("vb,bij->vij", weights, np.array(world))
+        return np.einsum("vij,vj->vi", blended[:, :3, :3], points) + blended[:, :3, 3]
+
+    source = bodies["rest"][0].astype(np.float64)
+    out = []
+    for k in targets:
+        target = bodies["rest"][k].astype(np.float64)
+        for a, b in pairs:
+            out.append(
+                TransferCase(
+                    f"composed {a}+{b} 0->{k}",
+                    source,
+                    skin(0, source, b),
+                    skin(k, target, a),
+                    skin(k, target, a, b),
+                    faces,
+                )
+            )
+    return out
+
+
 def case_from_spec(spec: dict) -> TransferCase:
     """Rebuild one case from its JSON description (see :func:`all_specs`)."""
     kind = spec["kind"]
@@ -128,6 +200,8 @@ def case_from_spec(spec: dict) -> TransferCase:
         return ict(subjects=(spec["subject"],), expressions=(spec["index"],))[0]
     if kind == "crosspose":
         return crosspose(spec["group"], (spec["index"],))[0]
+    if kind == "composed":
+        return composed((spec["target"],), (COMPOSED_POSES[spec["index"]],))[0]
     raise ValueError(f"unknown case kind {kind!r}")
 
 
@@ -159,6 +233,12 @@ def all_specs(quick: bool = False) -> list[dict]:
                 {"kind": "crosspose", "group": group, "index": i}
                 for i in (range(0, sizes[group], 4) if quick else range(sizes[group]))
             ]
+    if (SHARED / "makehuman" / "makehuman_rig_dev.npz").exists():
+        specs += [
+            {"kind": "composed", "target": target, "index": i}
+            for target in (1, 2)
+            for i in (range(0, len(COMPOSED_POSES), 3) if quick else range(len(COMPOSED_POSES)))
+        ]
     if (SHARED / "ict_facekit" / "ict_family.npz").exists():
         for subject in (0,) if quick else (0, 2):
             specs += [

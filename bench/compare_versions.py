@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-GROUPS = ("poses", "expressions", "ict", "tubes", "tube200k", "crosspose")
+GROUPS = ("poses", "expressions", "ict", "tubes", "tube200k", "crosspose", "composed")
 
 
 def worker(root: str, group: str) -> None:
@@ -30,7 +30,7 @@ def worker(root: str, group: str) -> None:
     import solver  # noqa: F401  (before cases.py puts this checkout's own root first)
 
     sys.path.insert(1, str(Path(__file__).resolve().parent))
-    from cases import crosspose, ict, makehuman, procedural
+    from cases import composed, crosspose, ict, makehuman, procedural
 
     from solver import Transfer
 
@@ -41,6 +41,7 @@ def worker(root: str, group: str) -> None:
         "tubes": lambda: procedural((2_000, 10_000, 50_000)),
         "tube200k": lambda: procedural((200_000,)),
         "crosspose": lambda: [c for g in ("pose", "expr", "control") for c in crosspose(g)],
+        "composed": composed,
     }[group]()
     rows = []
     for case in cases:
@@ -82,17 +83,28 @@ def main() -> None:
         "iterations before / after | further after / before |"
     )
     print("|---|---|---|---|---|---|---|")
+    ratios: dict[str, list[float]] = {"first": [], "further": []}
     for k, (name, *_) in enumerate(runs["before"][0]):
         med = {
             label: [statistics.median(r[k][col] for r in rounds) for col in (1, 2)]
             for label, rounds in runs.items()
         }
         its = (runs["before"][0][k][3], runs["after"][0][k][3])
+        ratios["first"].append(med["after"][0] / med["before"][0])
+        ratios["further"].append(med["after"][1] / med["before"][1])
         print(
             f"| {name} | {med['before'][0]:.2f} | {med['after'][0]:.2f} | {med['before'][1]:.2f} "
             f"| {med['after'][1]:.2f} | {its[0]} / {its[1]} | "
             f"{med['after'][1] / med['before'][1]:.2f} |"
         )
+    iterations = {
+        label: statistics.median(row[3] for row in rounds[0]) for label, rounds in runs.items()
+    }
+    print(
+        f"\nMedians over the group: first after/before {statistics.median(ratios['first']):.2f}, "
+        f"further after/before {statistics.median(ratios['further']):.2f}, iterations "
+        f"{iterations['before']:.0f} before / {iterations['after']:.0f} after."
+    )
 
 
 if __name__ == "__main__":

@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
-from cases import SHARED, crosspose, makehuman
+from cases import SHARED, composed, crosspose, makehuman
 
-from solver import Transfer
+from solver import Transfer, chained_frames
 from solver.deformation_gradient import deformation_gradients
 from solver.local_frames import (
     DEAD_ZONE_DEGREES,
@@ -50,6 +50,7 @@ GROUPS = (
     ("cross-pose poses", "crosspose pose"),
     ("cross-pose expressions", "crosspose expr"),
     ("cross-pose controls", "crosspose control"),
+    ("composed poses", "composed"),
     ("same-pose poses", "makehuman walk|makehuman wave"),
     ("same-pose expressions", "makehuman m|makehuman e"),
 )
@@ -66,6 +67,11 @@ def _usable(t: TargetSetup) -> np.ndarray:
     usable = np.zeros(len(t.triangles), dtype=bool)
     usable[t.gradient.triangle_index] = True
     return usable
+
+
+def _length(t: TargetSetup) -> float:
+    """The shipped field's smoothing length on this target."""
+    return SMOOTHING_LENGTH * float(np.sqrt(t.gradient.area.sum()))
 
 
 def _corner_sums(t: TargetSetup, per_triangle: np.ndarray) -> np.ndarray:
@@ -90,7 +96,9 @@ def field_from_vertices(t: TargetSetup, vertex: np.ndarray, dead_zone) -> Rotati
     triangle_turned = turned[tri].any(axis=1) & _usable(t)
     triangle = np.broadcast_to(np.eye(3), (len(tri), 3, 3)).copy()
     triangle[triangle_turned] = polar_rotations(vertex[tri[triangle_turned]].sum(axis=1))
-    return RotationField(vertex, triangle, turned, triangle_turned, np.degrees(keep * angle))
+    return RotationField(
+        vertex, triangle, turned, triangle_turned, np.degrees(keep * angle), _length(t)
+    )
 
 
 def shipped(smoothing=SMOOTHING_LENGTH, dead_zone=DEAD_ZONE_DEGREES):
@@ -116,7 +124,9 @@ def per_triangle(t: TargetSetup) -> RotationField:
         deformation_gradients(_aligned_source(t), t.target_rest, t.triangles, usable)
     )
     vertex = polar_rotations(_corner_sums(t, rotations) + 1e-12 * np.eye(3))
-    return RotationField(vertex, rotations, np.ones(t.n_vertices, bool), usable, np.zeros(0))
+    return RotationField(
+        vertex, rotations, np.ones(t.n_vertices, bool), usable, np.zeros(0), _length(t)
+    )
 
 
 def diffused_rotations(dead_zone=DEAD_ZONE_DEGREES):
@@ -171,6 +181,7 @@ def world(t: TargetSetup) -> RotationField:
         np.zeros(n, bool),
         np.zeros(m, bool),
         np.zeros(n),
+        _length(t),
     )
 
 
@@ -256,9 +267,15 @@ class VariantSetup(TargetSetup):
 
     make_field = None
     rotation_free = False
+    own_frames = False
 
     def find_frames(self) -> RotationField:
         return type(self).make_field(self)
+
+    def turn_gradients(self, source, frames):
+        if self.own_frames:  # each gradient by its own triangle's turn, R Q R^T
+            return frames.turn_gradients(source.gradients)
+        return super().turn_gradients(source, frames)
 
     def energy(self, layout, shape, center, triangle_weights=None):
         if not self.rotation_free:
@@ -276,7 +293,7 @@ class VariantSetup(TargetSetup):
 
 def all_cases():
     out = [c for g in ("pose", "expr", "control") for c in crosspose(g)]
-    return out + makehuman(targets=(1, 2))
+    return out + composed() + makehuman(targets=(1, 2))
 
 
 def pose_of(case) -> str:
@@ -286,14 +303,30 @@ def pose_of(case) -> str:
     return case.name.split()[-1].split("+")[0]
 
 
-def run_row(label, field, cases, *, method="stretch", options=None, answer=None, free=False):
+def run_row(
+    label, field, cases, *, method="stretch", options=None, answer=None, free=False, own=False,
+    chain=None,
+):  # fmt: skip
+    saved = {name: getattr(chained_frames, name) for name in (chain or {})}
+    for name, value in (chain or {}).items():
+        setattr(chained_frames, name, value)
+    try:
+        return _run_row(label, field, cases, method, options, answer, free, own)
+    finally:
+        for name, value in saved.items():
+            setattr(chained_frames, name, value)
+
+
+def _run_row(label, field, cases, method, options, answer, free, own):
     rel: dict[str, list[float]] = {}
     iterations: dict[str, list[int]] = {}
     seconds = []
     for case in cases:
         make = field(case) if callable(field) and getattr(field, "per_case", False) else field
         setup = type(
-            "V", (VariantSetup,), {"make_field": staticmethod(make), "rotation_free": free}
+            "V",
+            (VariantSetup,),
+            {"make_field": staticmethod(make), "rotation_free": free, "own_frames": own},
         )
         variant = type("VariantTransfer", (Transfer,), {"setup_class": setup})
         t = variant(case.source_rest, case.target_rest, case.faces, **(options or {}))
@@ -369,7 +402,26 @@ def main() -> None:
         ("stretch, h=0.07, dead zone 4-8 degrees", shipped(0.07, (4.0, 8.0)), {}),
         ("stretch, h=0.07, dead zone 6-12 degrees", shipped(0.07, (6.0, 12.0)), {}),
         ("stretch, h=0.07, dead zone 8-16 degrees", shipped(0.07, (8.0, 16.0)), {}),
-        ("**stretch, h=0.07, dead zone 10-20 degrees (shipped)**", chosen, {}),
+        ("**stretch, h=0.07, dead zone 10-20 degrees, chained (shipped)**", chosen, {}),
+        ("stretch, shipped field, each gradient in its own frame R Q R^T", chosen, {"own": True}),
+        ("stretch, chained, joint reach 0", chosen, {"chain": {"JOINT_REACH": 0.0}}),
+        ("stretch, chained, joint reach 0.75", chosen, {"chain": {"JOINT_REACH": 0.75}}),
+        ("stretch, chained, joint reach 3", chosen, {"chain": {"JOINT_REACH": 3.0}}),
+        (
+            "stretch, chained, ramp 3 degrees/length",
+            chosen,
+            {"chain": {"RAMP_DEGREES_PER_LENGTH": 3.0}},
+        ),
+        (
+            "stretch, chained, ramp 8 degrees/length",
+            chosen,
+            {"chain": {"RAMP_DEGREES_PER_LENGTH": 8.0}},
+        ),
+        (
+            "stretch, chained, source rotations undiffused",
+            chosen,
+            {"chain": {"SOURCE_SMOOTHING_SHARE": 0.0}},
+        ),
         ("stretch, h=0.07, dead zone 12-24 degrees", shipped(0.07, (12.0, 24.0)), {}),
         ("stretch, h=0.035, dead zone 10-20 degrees", shipped(0.035, (10.0, 20.0)), {}),
         ("stretch, h=0.105, dead zone 10-20 degrees", shipped(0.105, (10.0, 20.0)), {}),

@@ -182,6 +182,33 @@ def cross_pose_limb_case(vertices: int = 3000, pose_degrees: float = 60.0) -> Tr
     )
 
 
+def cross_pose_parent_case(vertices: int = 3000, pose_degrees: float = 60.0) -> TransferCase:
+    """A "waist" bent on a target whose "arm" further up points another way.
+
+    The target stands with its tube bent by ``pose_degrees`` at z in [3.5, 4.5] (its upper
+    part turned towards +x); the source bends its own straight tube by 50 degrees lower down,
+    at z in [1.5, 2.5], towards +y. The joint the source bends carries the target's turned
+    part along as it stands: the reference poses the target first, then bends its waist.
+    """
+    source, target0, faces = _cross_pose_tubes(vertices)
+    pose = np.radians(pose_degrees)
+
+    def waist(points):
+        return bend_toward(points, np.radians(50.0), 1.5, 2.5, np.pi / 2)
+
+    def stand(points):
+        return bend_toward(points, pose, 3.5, 4.5, 0.0)
+
+    return TransferCase(
+        f"cross-pose parent joint {len(source)}",
+        source,
+        waist(source),
+        stand(target0),
+        waist(stand(target0)),
+        faces,
+    )
+
+
 def cross_pose_head_case(vertices: int = 3000, pose_degrees: float = 40.0) -> TransferCase:
     """A bump (an "expression") sculpted on the "head" of a target whose head is lowered.
 

@@ -133,6 +133,7 @@ SUMMARY_GROUPS = {
     "cross-pose poses": lambda r: r["case"].startswith("crosspose pose"),
     "cross-pose expressions": lambda r: r["case"].startswith("crosspose expr"),
     "cross-pose controls": lambda r: r["case"].startswith("crosspose control"),
+    "composed cross-pose poses": lambda r: r["case"].startswith("composed"),
     "bent tubes": lambda r: r["case"].startswith("bent tube") and r.get("solver") != "newton",
 }
 
@@ -191,7 +192,7 @@ def main() -> None:
         for spec in all_specs(args.quick):
             repeats = 1 if spec.get("vertices", 0) >= 200_000 else args.repeats  # minutes each
             methods = [("stretch", "off", "")] if spec.get("solver") == "newton" else METHODS
-            if spec["kind"] == "crosspose":
+            if spec["kind"] in ("crosspose", "composed"):
                 methods = (*methods, WORLD_FRAMES)
             for method, mg, _ in methods:
                 row = run(dict(spec), method, mg, repeats)

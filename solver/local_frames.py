@@ -70,6 +70,8 @@ class RotationField:
         as it is.
     vertex_degrees : (n,) float array
         Angle of each vertex's rotation, in degrees (after the dead zone).
+    length : float
+        The diffusion length the field was read at, in the mesh's units.
     """
 
     vertex: np.ndarray
@@ -77,6 +79,7 @@ class RotationField:
     vertex_turned: np.ndarray
     triangle_turned: np.ndarray
     vertex_degrees: np.ndarray
+    length: float
 
     @property
     def any_turned(self) -> bool:
@@ -165,7 +168,7 @@ def rest_rotation_field(
         if probe_base is None and rotation_angles(coarse_vertex).max(initial=0.0) < np.radians(
             PROBE_SHARE * dead_zone_degrees[0]
         ):
-            return unturned_field(len(target_rest), len(triangles))
+            return unturned_field(len(target_rest), len(triangles), length)
     chosen = coarse_level(levels, target_rest, length, DIFFUSION_EDGES_PER_LENGTH)
     vertex, mass = smoothed_rotations(
         source_rest,
@@ -193,7 +196,7 @@ def rest_rotation_field(
     if triangle_turned.any():
         triangle[triangle_turned] = polar_rotations(vertex[triangles[triangle_turned]].sum(axis=1))
     degrees = np.degrees(keep * angle)
-    return RotationField(vertex, triangle, vertex_turned, triangle_turned, degrees)
+    return RotationField(vertex, triangle, vertex_turned, triangle_turned, degrees, length)
 
 
 def bulk_rotation(rotations: np.ndarray, mass: np.ndarray, within: float) -> np.ndarray | None:
@@ -269,7 +272,7 @@ def smoothed_rotations(
     return vertex, mass
 
 
-def unturned_field(n_vertices: int, n_triangles: int) -> RotationField:
+def unturned_field(n_vertices: int, n_triangles: int, length: float) -> RotationField:
     """The field of a target no part of which is turned: the world-axis transfer everywhere."""
     return RotationField(
         np.broadcast_to(np.eye(3), (n_vertices, 3, 3)).copy(),
@@ -277,6 +280,7 @@ def unturned_field(n_vertices: int, n_triangles: int) -> RotationField:
         np.zeros(n_vertices, dtype=bool),
         np.zeros(n_triangles, dtype=bool),
         np.zeros(n_vertices),
+        length,
     )
 
 

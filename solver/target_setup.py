@@ -19,6 +19,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from .chained_frames import ChainedTurns
 from .deformation_gradient import GradientOperator, deformation_gradients
 from .diagnostics import inverted_triangles
 from .local_frames import RotationField, rest_rotation_field
@@ -128,6 +129,7 @@ class TargetSetup:
         # they are found beside the springs, in a thread (SuperLU and NumPy's array arithmetic
         # release the GIL), when the stretch solve is to use them.
         self._frames: RotationField | None = None
+        self._chained: ChainedTurns | None = None
         self._frames_lock = threading.Lock()  # siblings of a Transfer may ask at once
         if self.options.frames == "local":
             with ThreadPoolExecutor(max_workers=1) as pool:
@@ -172,6 +174,36 @@ class TargetSetup:
             if self._frames is None:
                 self._frames = self.find_frames()
         return self._frames
+
+    @property
+    def chained_turns(self) -> ChainedTurns:
+        """The target's side of :mod:`solver.chained_frames` (set up on first use)."""
+        frames = self.frames
+        with self._frames_lock:
+            if self._chained is None:
+                area = np.zeros(len(self.triangles))
+                area[self.gradient.triangle_index] = self.gradient.area
+                self._chained = ChainedTurns(
+                    self.target_rest,
+                    self.triangles,
+                    self.mesh.edges,
+                    area,
+                    self.laplacian_dg,
+                    self.mesh.components,
+                    self.mesh.vertex_used,
+                    frames,
+                    frames.length,
+                )
+        return self._chained
+
+    def turn_gradients(self, source: SourceShape, frames: RotationField) -> np.ndarray:
+        """``source``'s gradients in the target's own ``frames``: their rotations chained joint
+        by joint from what the source holds (:mod:`solver.chained_frames`) where the target is
+        turned anywhere, else as they are (a subclass may turn them otherwise:
+        bench/coordinate_invariance.py measures ``R Q R^T`` that way)."""
+        if not frames.any_turned:
+            return frames.turn_gradients(source.gradients)
+        return self.chained_turns.turn_gradients(source.gradients, source.static)
 
     def find_frames(self) -> RotationField:
         """The rotation field of :mod:`solver.local_frames` for this pair (a subclass may find
@@ -223,6 +255,8 @@ class TargetSetup:
         gradients, their normal maps and the offset guide, in the target's own ``frames`` when
         given, else in the aligned source's axes."""
         rest, moved = self._aligned(deformed)
+        if frames is not None and source.turned is None:
+            source.turned = self.turn_gradients(source, frames)
         jac = source.jacobians(ratio, frames)
         # A linear map J sends a plane's normal along cof(J) n (= det(J) J^-T n): no polar
         # decomposition is needed to know which way a transferred triangle should face.

@@ -10,7 +10,12 @@ for the reference (bench/procedural_meshes.py).
 
 import numpy as np
 import pytest
-from procedural_meshes import bent_tube_case, cross_pose_head_case, cross_pose_limb_case
+from procedural_meshes import (
+    bent_tube_case,
+    cross_pose_head_case,
+    cross_pose_limb_case,
+    cross_pose_parent_case,
+)
 
 from solver import Transfer
 
@@ -18,6 +23,11 @@ from solver import Transfer
 @pytest.fixture(scope="module")
 def limb():
     return cross_pose_limb_case(3000)
+
+
+@pytest.fixture(scope="module")
+def parent():
+    return cross_pose_parent_case(3000)
 
 
 @pytest.fixture(scope="module")
@@ -48,11 +58,34 @@ def test_an_expression_lands_on_the_lowered_head(head):
     assert head.relative_error(local.positions) < 0.1 * head.relative_error(world.positions)
 
 
-@pytest.mark.parametrize("case_name", ["limb", "head"])
+def test_a_waist_bent_below_a_turned_arm_carries_the_arm_as_it_stands(parent):
+    """The source bends a joint above the target's turned one: the turned part rides along
+    in its own pose, so its turn must not be applied to the waist's bend."""
+    t = Transfer(parent.source_rest, parent.target_rest, parent.faces)
+    local = t.solve(parent.source_deformed)
+    world = Transfer(parent.source_rest, parent.target_rest, parent.faces, frames="world").solve(
+        parent.source_deformed
+    )
+    assert local.info.turned_triangles > 0
+    assert parent.relative_error(local.positions) < 0.02
+    assert parent.relative_error(local.positions) < 0.25 * parent.relative_error(world.positions)
+
+
+def test_a_joint_below_the_targets_turn_is_turned_by_its_own_frame(limb):
+    """Where the source bends at or below the target's turned joint, chaining the rotations
+    gives each gradient's own turn, R Q R^T."""
+    setup = Transfer(limb.source_rest, limb.target_rest, limb.faces).setup
+    source = setup.measure_source(limb.source_deformed)
+    chained = setup.chained_turns.turn_gradients(source.gradients, source.static)
+    own = setup.frames.turn_gradients(source.gradients)
+    assert np.abs(chained - own).max() < 0.02 * np.abs(own).max()
+
+
+@pytest.mark.parametrize("case_name", ["limb", "head", "parent"])
 def test_what_the_source_does_not_move_stays_exactly_still(case_name, request):
     case = request.getfixturevalue(case_name)
     static = np.all(case.source_deformed == case.source_rest, axis=1)
-    assert 0.3 * len(static) < static.sum() < len(static)
+    assert 0.2 * len(static) < static.sum() < len(static)
     t = Transfer(case.source_rest, case.target_rest, case.faces)
     for method in ("stretch", "local_deformation_gradient"):
         result = t.solve(case.source_deformed, method=method).positions

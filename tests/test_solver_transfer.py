@@ -222,6 +222,7 @@ def test_a_setup_class_of_its_own_decides_the_frames_every_solve_uses(tube_case)
                 np.zeros(n, bool),
                 np.zeros(m, bool),
                 np.zeros(n),
+                1.0,
             )
 
     class UnturnedTransfer(Transfer):
