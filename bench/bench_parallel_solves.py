@@ -3,6 +3,7 @@
 
     python bench/bench_parallel_solves.py                 # 28 keys, 1 and 2 workers, both ways
     python bench/bench_parallel_solves.py --memory        # peak memory per worker, 13k and 200k
+                                                          # (bench/results/parallel_memory.json)
 
 The keys: the ten ICT-FaceKit expressions onto identities A and C and the four MakeHuman
 expression units onto bodies 1 and 2 (28 independent solves on 4 source/target pairs), dealt
@@ -131,7 +132,9 @@ def main() -> None:
     parser.add_argument("--output", default=str(HERE / "results" / "parallel_solves.json"))
     args = parser.parse_args()
     if args.memory:
-        print(json.dumps(peak_memory_per_worker(), indent=1))
+        peaks = json.dumps(peak_memory_per_worker(), indent=1)
+        print(peaks)
+        (HERE / "results" / "parallel_memory.json").write_text(peaks + "\n")
         return
     jobs = keys()
     if len(jobs) < 20:

@@ -124,8 +124,9 @@ def per_triangle(t: TargetSetup) -> RotationField:
         deformation_gradients(_aligned_source(t), t.target_rest, t.triangles, usable)
     )
     vertex = polar_rotations(_corner_sums(t, rotations) + 1e-12 * np.eye(3))
+    degrees = np.degrees(rotation_angles(vertex))
     return RotationField(
-        vertex, rotations, np.ones(t.n_vertices, bool), usable, np.zeros(0), _length(t)
+        vertex, rotations, np.ones(t.n_vertices, bool), usable, degrees, _length(t)
     )
 
 

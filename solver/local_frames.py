@@ -19,8 +19,9 @@ Two bodies of different build also hold their limbs a few degrees apart when the
 same pose (a heavier torso holds the arms further out). No transfer can tell that from a pose
 from the two rest shapes alone; the world-axis transfer is exact when the poses match, so
 rotations below a dead zone count as none and the turn is restored smoothly above it
-(:data:`DEAD_ZONE_DEGREES`). A target in the source's own pose therefore gets the plain
-world-axis transfer, to the bit, wherever its rotation stays in the dead zone.
+(:data:`DEAD_ZONE_DEGREES`). A target turned nowhere by as much as the dead zone's lower end
+after that counts as standing in the source's pose, and gets the plain world-axis transfer to
+the bit; so does every part of another target whose rotation stays in the dead zone.
 
 ``docs/benchmarks.md`` ("Coordinate invariance") has the measurements behind the smoothing
 length and the dead zone, and the other variants that were tried.
@@ -47,12 +48,10 @@ SMOOTHING_LENGTH = 0.07
 DEAD_ZONE_DEGREES = (10.0, 20.0)
 # The fine diffusion is solved on the coarsest level with this many edges per diffusion length.
 DIFFUSION_EDGES_PER_LENGTH = 8.0
-# The probe for a target that is turned nowhere: a level this coarse, and what share of the
-# dead zone's lower angle its largest rotation must stay below. The coarse field is read a
-# few degrees off the fine one at most, and the dead zone's ramp keeps only a small share of
-# an angle just above its lower end, so a turn the probe misses is at most a degree or so.
+# The probe for a target that is turned nowhere: a level this coarse, and how many degrees its
+# field may read below the fine one's (a few at most, measured in docs/benchmarks.md).
 PROBE_EDGES_PER_LENGTH = 2.0
-PROBE_SHARE = 0.8
+PROBE_MARGIN_DEGREES = 3.0
 
 
 @dataclass(frozen=True)
@@ -101,6 +100,18 @@ class RotationField:
         if v.any():
             out[v] = np.einsum("vij,vj->vi", self.vertex[v], offsets[v])
         return out
+
+
+def largest_dropped_angle(dead_zone_degrees: tuple[float, float]) -> float:
+    """The angle (radians) below which a turn keeps less than the dead zone's lower end: a
+    target turned nowhere by more counts as unturned as a whole."""
+    low, high = np.radians(dead_zone_degrees[0]), np.radians(dead_zone_degrees[1])
+    below, above = low, max(high, low)
+    for _ in range(60):  # bisection: the kept angle grows with the angle above the dead zone
+        middle = 0.5 * (below + above)
+        kept = middle * float(dead_zone_factor(np.array([middle]), dead_zone_degrees)[0])
+        below, above = (middle, above) if kept < low else (below, middle)
+    return below
 
 
 def dead_zone_factor(angle: np.ndarray, dead_zone_degrees: tuple[float, float]) -> np.ndarray:
@@ -165,9 +176,8 @@ def rest_rotation_field(
             coarse_source, coarse_target, tri, coarse_gradient, coarse_gradient.laplacian(), length
         )
         probe_base = bulk_rotation(coarse_vertex, coarse_mass, np.radians(dead_zone_degrees[0]))
-        if probe_base is None and rotation_angles(coarse_vertex).max(initial=0.0) < np.radians(
-            PROBE_SHARE * dead_zone_degrees[0]
-        ):
+        limit = largest_dropped_angle(dead_zone_degrees) - np.radians(PROBE_MARGIN_DEGREES)
+        if probe_base is None and rotation_angles(coarse_vertex).max(initial=0.0) < limit:
             return unturned_field(len(target_rest), len(triangles), length)
     chosen = coarse_level(levels, target_rest, length, DIFFUSION_EDGES_PER_LENGTH)
     vertex, mass = smoothed_rotations(
@@ -184,6 +194,10 @@ def rest_rotation_field(
         vertex = vertex @ base.T
     angle = rotation_angles(vertex)
     keep = dead_zone_factor(angle, dead_zone_degrees)
+    if base is None and (keep * angle).max(initial=0.0) < np.radians(dead_zone_degrees[0]):
+        # Turned nowhere by as much as the dead zone's start, the target stands as the source
+        # does: what turn there is, is its build.
+        return unturned_field(len(target_rest), len(triangles), length)
     vertex_turned = keep > 0
     vertex = np.where(vertex_turned[:, None, None], scale_rotations(vertex, keep), np.eye(3))
     if base is not None:

@@ -158,8 +158,8 @@ def test_the_coarse_probe_gives_the_field_the_fine_solve_gives(pose_degrees, mon
     case = cross_pose_limb_case(9000, pose_degrees=pose_degrees)
     probed = Transfer(case.source_rest, case.target_rest, case.faces).setup
     assert probed.hierarchy, "the case must be large enough for the probe to run"
-    monkeypatch.setattr(local_frames, "PROBE_SHARE", 0.0)  # the probe never skips
+    monkeypatch.setattr(local_frames, "PROBE_MARGIN_DEGREES", 1e9)  # the probe never skips
     fine = Transfer(case.source_rest, case.target_rest, case.faces).setup.frames
     for name in ("vertex", "triangle", "vertex_turned", "triangle_turned", "vertex_degrees"):
         assert np.array_equal(getattr(probed.frames, name), getattr(fine, name)), name
-    assert fine.any_turned == (pose_degrees > 14.0)
+    assert fine.any_turned == (pose_degrees > 20.0)
