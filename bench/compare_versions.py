@@ -3,6 +3,7 @@
 
     git worktree add /tmp/before <commit>
     python bench/compare_versions.py /tmp/before . [--group poses|ict|tube200k] [--rounds 2]
+    python bench/compare_versions.py /tmp/before . --after-options '{"frames": "world"}'
 
 Seconds on this 2-core machine drift by 30-40% over an hour, so two benchmark runs of
 different code taken at different times cannot be compared; here each round runs every case
@@ -24,7 +25,7 @@ from pathlib import Path
 GROUPS = ("poses", "expressions", "ict", "tubes", "tube200k", "crosspose", "composed")
 
 
-def worker(root: str, group: str) -> None:
+def worker(root: str, group: str, options: dict) -> None:
     """Run one group's cases with the solver found in ``root``; print one JSON line."""
     sys.path.insert(0, str(Path(root).resolve()))
     import solver  # noqa: F401  (before cases.py puts this checkout's own root first)
@@ -46,7 +47,7 @@ def worker(root: str, group: str) -> None:
     rows = []
     for case in cases:
         start = time.perf_counter()
-        t = Transfer(case.source_rest, case.target_rest, case.faces)
+        t = Transfer(case.source_rest, case.target_rest, case.faces, **options)
         t.solve(case.source_deformed)
         first = time.perf_counter() - start
         t.forget_shapes()
@@ -62,17 +63,25 @@ def main() -> None:
     parser.add_argument("after")
     parser.add_argument("--group", choices=GROUPS, default="poses")
     parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument(
+        "--after-options",
+        default="{}",
+        help="JSON keyword arguments of the after version's Transfer, e.g. "
+        '\'{"frames": "world"}\'',
+    )
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
-        worker(args.before, args.group)
+        worker(args.before, args.group, json.loads(args.after_options))
         return
     runs: dict[str, list] = {"before": [], "after": []}
     for _ in range(args.rounds):
         for label in runs:
             root = getattr(args, label)
+            options = args.after_options if label == "after" else "{}"
+            command = [sys.executable, __file__, root, root, "--group", args.group]
             out = subprocess.run(
-                [sys.executable, __file__, root, root, "--group", args.group, "--worker"],
+                [*command, "--worker", "--after-options", options],
                 check=True,
                 capture_output=True,
                 text=True,

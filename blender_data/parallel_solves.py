@@ -30,7 +30,7 @@ from .key_records import KeyRecipe
 from .pairs import Pair
 
 # Memory a worker adds per vertex of its pair: a solve's factorisations, layout and work arrays
-# (bench/bench_parallel_solves.py --memory: about this at 13k and at 200k vertices).
+# (bench/bench_parallel_solves.py --memory: a little less at 200k vertices, far less at 13k).
 WORKER_BYTES_PER_VERTEX = 6_000
 # The share of the memory available at the start that the workers may take between them.
 MEMORY_SHARE = 0.5

@@ -48,9 +48,10 @@ SMOOTHING_LENGTH = 0.07
 DEAD_ZONE_DEGREES = (10.0, 20.0)
 # The fine diffusion is solved on the coarsest level with this many edges per diffusion length.
 DIFFUSION_EDGES_PER_LENGTH = 8.0
-# The probe for a target that is turned nowhere: a level this coarse, and how many degrees its
-# field may read below the fine one's (a few at most, measured in docs/benchmarks.md).
+# The probe for a target that is turned nowhere is read on the coarsest level with this many
+# edges per diffusion length.
 PROBE_EDGES_PER_LENGTH = 2.0
+# Degrees the probe's field may read below the fine one's (a few at most: docs/benchmarks.md).
 PROBE_MARGIN_DEGREES = 3.0
 
 
