@@ -125,7 +125,8 @@ COMPOSED_POSES = (
 )
 
 
-def _axis_angle(axis, degrees: float) -> np.ndarray:
+def axis_angle(axis, degrees: float) -> np.ndarray:
+    """The rotation by ``degrees`` about ``axis`` (Rodrigues), as the rig's pose specs give it."""
     a = np.asarray(axis, dtype=np.float64)
     a = a / np.linalg.norm(a)
     k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
@@ -158,7 +159,7 @@ def composed(targets=(1, 2), pairs=COMPOSED_POSES) -> list[TransferCase]:
             local = np.eye(3)
             for pose in poses:
                 if bone in spec[pose]:
-                    local = local @ _axis_angle(*spec[pose][bone])
+                    local = local @ axis_angle(*spec[pose][bone])
             m = np.eye(4)
             m[:3, :3] = local
             m[:3, 3] = heads[b] - local @ heads[b]

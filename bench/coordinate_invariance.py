@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
-from cases import SHARED, composed, crosspose, makehuman
+from cases import SHARED, axis_angle, composed, crosspose, makehuman
 
 from solver import Transfer, chained_frames
 from solver.deformation_gradient import deformation_gradients
@@ -36,8 +36,11 @@ from solver.local_frames import (
     DEAD_ZONE_DEGREES,
     SMOOTHING_LENGTH,
     RotationField,
+    corner_weights,
     dead_zone_factor,
+    diffusion_system,
     rest_rotation_field,
+    vertex_means,
 )
 from solver.matrices_3x3 import polar_rotations, rotation_angles, scale_rotations
 from solver.mesh_geometry import spring_lengths
@@ -63,27 +66,16 @@ def _aligned_source(t: TargetSetup) -> np.ndarray:
     return t.source_rest @ t.alignment.rotation.T
 
 
-def _usable(t: TargetSetup) -> np.ndarray:
-    usable = np.zeros(len(t.triangles), dtype=bool)
-    usable[t.gradient.triangle_index] = True
-    return usable
-
-
 def _length(t: TargetSetup) -> float:
     """The shipped field's smoothing length on this target."""
     return SMOOTHING_LENGTH * float(np.sqrt(t.gradient.area.sum()))
 
 
-def _corner_sums(t: TargetSetup, per_triangle: np.ndarray) -> np.ndarray:
-    """Area-weighted sums of per-triangle (t, 3, 3) matrices at every vertex."""
-    area = np.zeros(len(t.triangles))
-    area[t.gradient.triangle_index] = t.gradient.area
-    tri = t.triangles
-    weights = sp.csr_matrix(
-        (np.repeat(area, 3), (tri.ravel(), np.repeat(np.arange(len(tri)), 3))),
-        shape=(t.n_vertices, len(tri)),
-    )
-    return (weights @ per_triangle.reshape(-1, 9)).reshape(-1, 3, 3)
+def _corner_means(t: TargetSetup, per_triangle: np.ndarray) -> np.ndarray:
+    """Area-weighted means of per-triangle (t, 3, 3) matrices at every vertex, and the mass."""
+    weights = corner_weights(t.triangles, t.gradient.triangle_areas, t.n_vertices)
+    mass = np.asarray(weights.sum(axis=1)).ravel()
+    return vertex_means(weights, mass, per_triangle).reshape(-1, 3, 3), mass
 
 
 def field_from_vertices(t: TargetSetup, vertex: np.ndarray, dead_zone) -> RotationField:
@@ -93,7 +85,7 @@ def field_from_vertices(t: TargetSetup, vertex: np.ndarray, dead_zone) -> Rotati
     turned = keep > 0
     vertex = np.where(turned[:, None, None], scale_rotations(vertex, keep), np.eye(3))
     tri = t.triangles
-    triangle_turned = turned[tri].any(axis=1) & _usable(t)
+    triangle_turned = turned[tri].any(axis=1) & t.gradient.valid
     triangle = np.broadcast_to(np.eye(3), (len(tri), 3, 3)).copy()
     triangle[triangle_turned] = polar_rotations(vertex[tri[triangle_turned]].sum(axis=1))
     return RotationField(
@@ -119,11 +111,11 @@ def shipped(smoothing=SMOOTHING_LENGTH, dead_zone=DEAD_ZONE_DEGREES):
 
 def per_triangle(t: TargetSetup) -> RotationField:
     """Each triangle turned by the polar rotation of its own rest-to-rest gradient."""
-    usable = _usable(t)
+    usable = t.gradient.valid
     rotations = polar_rotations(
         deformation_gradients(_aligned_source(t), t.target_rest, t.triangles, usable)
     )
-    vertex = polar_rotations(_corner_sums(t, rotations) + 1e-12 * np.eye(3))
+    vertex = polar_rotations(_corner_means(t, rotations)[0] + 1e-12 * np.eye(3))
     degrees = np.degrees(rotation_angles(vertex))
     return RotationField(
         vertex, rotations, np.ones(t.n_vertices, bool), usable, degrees, _length(t)
@@ -134,17 +126,14 @@ def diffused_rotations(dead_zone=DEAD_ZONE_DEGREES):
     """Per-triangle polar rotations first, then diffused, then projected again."""
 
     def make(t: TargetSetup) -> RotationField:
-        usable = _usable(t)
+        usable = t.gradient.valid
         rotations = polar_rotations(
             deformation_gradients(_aligned_source(t), t.target_rest, t.triangles, usable)
         )
-        area = np.zeros(len(t.triangles))
-        area[t.gradient.triangle_index] = t.gradient.area
-        mass = np.bincount(t.triangles.ravel(), np.repeat(area, 3), t.n_vertices) / 3.0
-        length = SMOOTHING_LENGTH * np.sqrt(area.sum())
-        rhs = _corner_sums(t, rotations).reshape(-1, 9) / 3.0
-        system = sp.diags(mass + (mass == 0)) + length**2 * t.laplacian_dg
-        mean = FactorizedSPD(system).solve(rhs).reshape(-1, 3, 3)
+        mean, mass = _corner_means(t, rotations)
+        system, lumped = diffusion_system(mass, t.laplacian_dg, _length(t))
+        mean = FactorizedSPD(system).solve(lumped[:, None] * mean.reshape(-1, 9))
+        mean = mean.reshape(-1, 3, 3)
         return field_from_vertices(t, polar_rotations(mean + 1e-12 * np.eye(3)), dead_zone)
 
     return make
@@ -201,12 +190,7 @@ class Rig:
     def vertex_rotations(self, pose: str) -> np.ndarray:
         local = [np.eye(3)] * len(self.bones)
         for bone, (axis, degrees) in self.poses.get(pose, {}).items():
-            a = np.asarray(axis, float) / np.linalg.norm(axis)
-            k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-            angle = np.radians(degrees)
-            local[self.bones.index(bone)] = (
-                np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
-            )
+            local[self.bones.index(bone)] = axis_angle(axis, degrees)
         chain: list[np.ndarray] = []
         for b in range(len(self.bones)):
             chain.append(local[b] if self.parent[b] < 0 else chain[self.parent[b]] @ local[b])

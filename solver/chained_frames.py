@@ -30,7 +30,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
-from .local_frames import RotationField
+from .local_frames import RotationField, corner_weights, diffusion_system, vertex_means
 from .matrices_3x3 import polar_rotations, rotation_angles
 from .sparse_factorization import FactorizedSPD
 
@@ -61,9 +61,8 @@ class ChainedTurns:
     vertex_used : (n,) bool array
         Vertices some face uses.
     frames : RotationField
-        The target's turn from the source's rest.
-    smoothing_length : float
-        The target frames' smoothing length, in the mesh's units.
+        The target's turn from the source's rest (lengths are in units of its smoothing
+        length).
     """
 
     def __init__(
@@ -76,19 +75,15 @@ class ChainedTurns:
         components: tuple[int, np.ndarray],
         vertex_used: np.ndarray,
         frames: RotationField,
-        smoothing_length: float,
     ) -> None:
         n = len(target_rest)
         self.n = n
         self.triangles = triangles
         self.frames = frames
-        self.length = smoothing_length
+        smoothing_length = frames.length
         self.vertex_used = vertex_used
         self.n_parts, self.part = components
-        self.corner_weights = sp.csr_matrix(
-            (np.repeat(area / 3.0, 3), (triangles.ravel(), np.repeat(np.arange(len(area)), 3))),
-            shape=(n, len(area)),
-        )
+        self.corner_weights = corner_weights(triangles, area, n)
         self.mass = np.asarray(self.corner_weights.sum(axis=1)).ravel()
         self.usable = area > 0
         lengths = np.linalg.norm(target_rest[edges[:, 0]] - target_rest[edges[:, 1]], axis=1)
@@ -105,23 +100,20 @@ class ChainedTurns:
         self.ramp = fastest >= RAMP_DEGREES_PER_LENGTH
         self._laplacian = laplacian
         self._diffusion: FactorizedSPD | None = None
+        self._lumped: np.ndarray | None = None
         self._lock = threading.Lock()  # siblings of a Transfer share one
 
     def source_rotations(self, gradients: np.ndarray) -> np.ndarray:
         """The rotation at every vertex of the source's (t, 3, 3) gradients, diffused a little."""
-        has_area = self.mass > 0
-        mean = np.zeros((self.n, 9))
-        weighted = self.corner_weights @ gradients.reshape(len(gradients), 9)
-        mean[has_area] = weighted[has_area] / self.mass[has_area, None]
-        mean[~has_area] = np.eye(3).ravel()
-        lumped = self.mass + ~has_area
+        mean = vertex_means(self.corner_weights, self.mass, gradients)
         with self._lock:
             if self._diffusion is None:
-                reach = SOURCE_SMOOTHING_SHARE * self.length
-                self._diffusion = FactorizedSPD(sp.diags(lumped) + reach**2 * self._laplacian)
-        mean = self._diffusion.solve(lumped[:, None] * mean)
+                reach = SOURCE_SMOOTHING_SHARE * self.frames.length
+                system, self._lumped = diffusion_system(self.mass, self._laplacian, reach)
+                self._diffusion = FactorizedSPD(system)
+        mean = self._diffusion.solve(self._lumped[:, None] * mean)
         u = polar_rotations(mean.reshape(self.n, 3, 3))
-        u[~has_area] = np.eye(3)
+        u[self.mass <= 0] = np.eye(3)
         return u
 
     def turn_gradients(self, gradients: np.ndarray, static: np.ndarray) -> np.ndarray:
@@ -146,7 +138,7 @@ class ChainedTurns:
         g[is_root] = r[is_root] @ u[is_root] @ np.transpose(r[is_root], (0, 2, 1))
         order = np.argsort(depth, kind="stable")
         bounds = np.searchsorted(depth[order], np.arange(1, depth.max(initial=0) + 2))
-        reach = JOINT_REACH * self.length
+        reach = JOINT_REACH * self.frames.length
         for level in range(len(bounds) - 1):
             vs = order[bounds[level] : bounds[level + 1]]
             a = parent[vs]
@@ -183,6 +175,8 @@ class ChainedTurns:
         roots = np.flatnonzero(static & used)
         held = np.zeros(self.n_parts, dtype=bool)
         held[self.part[roots]] = True
+        if held.all():
+            return roots
         angle = rotation_angles(u)
         extra = []
         for part in np.flatnonzero(~held):

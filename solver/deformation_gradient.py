@@ -106,6 +106,8 @@ class GradientOperator:
             shape=(3 * len(t), len(positions)),
         )
         self.area = 0.5 * double_area[t]
+        # Every triangle's area, 0 for those left out (per-triangle arrays of the whole mesh).
+        self.triangle_areas = np.where(self.valid, 0.5 * double_area, 0.0)
         self.tangent_projector = np.eye(3) - normal[:, :, None] * normal[:, None, :]
         self.triangle_index = t
 

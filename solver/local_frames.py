@@ -204,9 +204,7 @@ def rest_rotation_field(
     if base is not None:
         vertex = vertex @ base
         vertex_turned[:] = True
-    usable = np.zeros(len(triangles), dtype=bool)
-    usable[gradient.triangle_index] = True
-    triangle_turned = vertex_turned[triangles].any(axis=1) & usable
+    triangle_turned = vertex_turned[triangles].any(axis=1) & gradient.valid
     triangle = np.broadcast_to(np.eye(3), (len(triangles), 3, 3)).copy()
     if triangle_turned.any():
         triangle[triangle_turned] = polar_rotations(vertex[triangles[triangle_turned]].sum(axis=1))
@@ -241,6 +239,35 @@ def bulk_rotation(rotations: np.ndarray, mass: np.ndarray, within: float) -> np.
     return polar_rotations((mass[members] @ flat[members]).reshape(1, 3, 3))[0]
 
 
+def corner_weights(triangles: np.ndarray, area: np.ndarray, n_vertices: int) -> sp.csr_matrix:
+    """(n, t) weights of each triangle at its corners: a third of its ``area`` each."""
+    t_all = len(triangles)
+    return sp.csr_matrix(
+        (np.repeat(area / 3.0, 3), (triangles.ravel(), np.repeat(np.arange(t_all), 3))),
+        shape=(n_vertices, t_all),
+    )
+
+
+def vertex_means(weights: sp.csr_matrix, mass: np.ndarray, matrices: np.ndarray) -> np.ndarray:
+    """(n, 9) area-weighted means at the vertices of (t, 3, 3) ``matrices`` (``weights`` from
+    :func:`corner_weights`, ``mass`` their row sums); the identity where a vertex has no area."""
+    has_area = mass > 0
+    mean = np.zeros((len(mass), 9))
+    weighted = weights @ matrices.reshape(len(matrices), 9)
+    mean[has_area] = weighted[has_area] / mass[has_area, None]
+    mean[~has_area] = np.eye(3).ravel()
+    return mean
+
+
+def diffusion_system(
+    mass: np.ndarray, laplacian: sp.spmatrix, length: float
+) -> tuple[sp.spmatrix, np.ndarray]:
+    """Heat diffusion over ``length``: the matrix of ``(M + h^2 K) X = M X0`` and the lumped
+    mass ``M`` (1 on vertices without area, which keep their value)."""
+    lumped = mass + (mass <= 0)
+    return sp.diags(lumped) + length**2 * laplacian, lumped
+
+
 def smoothed_rotations(
     source_rest: np.ndarray,
     target_rest: np.ndarray,
@@ -253,30 +280,17 @@ def smoothed_rotations(
     """Rotation at every vertex of the source-to-target gradients diffused over ``length``,
     and each vertex's lumped mass.
 
-    The diffusion, ``(M + h^2 K) X = M X0`` with the lumped mass ``M``, is solved in the
-    coarse ``space`` (a prolongation, by Galerkin projection) when one is given. Loose
-    vertices keep the identity.
+    The diffusion (:func:`diffusion_system`) is solved in the coarse ``space`` (a
+    prolongation, by Galerkin projection) when one is given. Loose vertices keep the identity.
     """
     n = len(target_rest)
-    t_all = len(triangles)
-    usable = np.zeros(t_all, dtype=bool)
-    usable[gradient.triangle_index] = True
-    area = np.zeros(t_all)
-    area[gradient.triangle_index] = gradient.area
-    q = deformation_gradients(source_rest, target_rest, triangles, usable)
-    corner_weights = sp.csr_matrix(
-        (np.repeat(area / 3.0, 3), (triangles.ravel(), np.repeat(np.arange(t_all), 3))),
-        shape=(n, t_all),
-    )
-    mass = np.asarray(corner_weights.sum(axis=1)).ravel()
-    weighted = corner_weights @ q.reshape(t_all, 9)
+    q = deformation_gradients(source_rest, target_rest, triangles, gradient.valid)
+    weights = corner_weights(triangles, gradient.triangle_areas, n)
+    mass = np.asarray(weights.sum(axis=1)).ravel()
+    mean = vertex_means(weights, mass, q)
     has_area = mass > 0
-    mean = np.zeros((n, 9))
-    mean[has_area] = weighted[has_area] / mass[has_area, None]
-    mean[~has_area] = np.eye(3).ravel()
     if length > 0 and has_area.any():
-        lumped = mass + ~has_area
-        system = sp.diags(lumped) + length**2 * laplacian
+        system, lumped = diffusion_system(mass, laplacian, length)
         rhs = lumped[:, None] * mean
         if space is None:
             mean = FactorizedSPD(system).solve(rhs)

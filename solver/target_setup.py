@@ -181,18 +181,15 @@ class TargetSetup:
         frames = self.frames
         with self._frames_lock:
             if self._chained is None:
-                area = np.zeros(len(self.triangles))
-                area[self.gradient.triangle_index] = self.gradient.area
                 self._chained = ChainedTurns(
                     self.target_rest,
                     self.triangles,
                     self.mesh.edges,
-                    area,
+                    self.gradient.triangle_areas,
                     self.laplacian_dg,
                     self.mesh.components,
                     self.mesh.vertex_used,
                     frames,
-                    frames.length,
                 )
         return self._chained
 
