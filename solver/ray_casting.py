@@ -1,17 +1,22 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""First hit of many rays against a triangle mesh, vectorised over rays with a bounding-volume tree.
+"""First hit of many rays against a triangle mesh, vectorised over rays.
 
-Used to build internal springs. The triangles are sorted along a Morton curve of their box
-centres and grouped into leaves of a few; a complete binary tree of boxes stands over the
-leaves. All rays descend the tree together, level by level, keeping each node whose (slightly
-padded) box the ray's segment enters; at the leaves every remaining triangle is tested exactly.
-So the search is exact: every crossing is tested, the nearest one wins (the lowest triangle
-index among equally near ones).
+Used to build internal springs. Two exact searches, chosen per mesh by :func:`triangle_index`:
 
-A tree rather than a uniform grid of cells: a grid's cells have one size, and long thin
-triangles (the sides of a cylinder with many segments, the fan of a large n-gon) then either
-span thousands of cells each or crowd hundreds into one, which made the casting's cost grow with
-the square of the vertex count. A box tree follows the triangles' own sizes.
+- a uniform grid of cells (a 3D-DDA, Amanatides and Woo 1987): each triangle is registered in
+  every cell its box overlaps, and all rays walk their cells in lock-step, nearest first, each
+  stopping at its first crossing. Cheapest when the triangles are of about one size, as on
+  most meshes, since a ray tests only the few triangles of the cells it passes before its hit.
+- a bounding-volume tree: the triangles sorted along a Morton curve of their box centres and
+  grouped into leaves of a few, a complete binary tree of boxes over the leaves. All rays
+  descend it together, level by level, keeping each node whose (slightly padded) box the ray's
+  segment enters; at the leaves every remaining triangle is tested. It follows the triangles'
+  own sizes, where a grid's cells have one: long thin triangles (the sides of a cylinder with
+  many segments, the fan of a large n-gon) crowd hundreds into one cell or span thousands of
+  cells each, which made a grid's cost grow with the square of the vertex count.
+
+Both are exact: every crossing is tested, the nearest one wins (the lowest triangle index among
+equally near ones), so both give the same hits.
 """
 
 from __future__ import annotations
@@ -20,9 +25,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-LEAF_SIZE = 4  # triangles per leaf
-# Rays are traced in batches of this many, so that the (ray, node) pairs a level holds stay
-# within some tens of MB whatever the mesh.
+# The grid is used while a triangle is registered, on average, in a cell shared with at most
+# this many others (what a ray tests per cell it passes), and in at most CELLS_PER_TRIANGLE
+# cells on average (what the grid's memory grows with); past either, the tree.
+CROWDED_CELL = 64
+CELLS_PER_TRIANGLE = 32
+LEAF_SIZE = 4  # triangles per leaf of the tree
+# Rays are traced through the tree in batches of this many, so that the (ray, node) pairs a
+# level holds stay within some tens of MB whatever the mesh.
 RAY_BATCH = 4096
 FAR = 1e300
 
@@ -33,6 +43,117 @@ class RayHits:
 
     triangle: np.ndarray
     distance: np.ndarray
+
+
+def triangle_index(positions: np.ndarray, faces: np.ndarray) -> TriangleGrid | TriangleTree:
+    """The search structure :func:`first_hits` casts against: a grid unless it would crowd.
+
+    Parameters
+    ----------
+    positions : (n, 3) float array
+    faces : (t, 3) int array
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    cells = _cell_layout(positions[faces], None)
+    if cells.registrations <= CELLS_PER_TRIANGLE * max(len(faces), 1) and cells.numberable:
+        grid = TriangleGrid(positions, faces, cells=cells)
+        if grid.crowding <= CROWDED_CELL:
+            return grid
+    return TriangleTree(positions, faces)
+
+
+@dataclass(frozen=True)
+class _CellLayout:
+    """Where a grid's cells lie and which of them each triangle's box overlaps."""
+
+    size: float
+    origin: np.ndarray  # (3,) corner of cell (0, 0, 0)
+    first: np.ndarray  # (t, 3) each triangle's lowest cell
+    span: np.ndarray  # (t, 3) cells its box spans per axis
+    dims: np.ndarray  # (3,) cells per axis
+
+    @property
+    def registrations(self) -> int:
+        return int(self.span.prod(axis=1).sum())
+
+    @property
+    def numberable(self) -> bool:
+        """Whether every cell gets its own int64 key."""
+        return float(np.prod(self.dims, dtype=np.float64)) < 2.0**62
+
+
+def _cell_layout(corners: np.ndarray, cell_size: float | None) -> _CellLayout:
+    """Cells of ``cell_size`` (the mean edge length by default) over triangles' ``corners``."""
+    if cell_size is None:
+        sides = corners - np.roll(corners, 1, axis=1)
+        cell_size = float(np.linalg.norm(sides, axis=2).mean()) if len(sides) else 1.0
+    h = max(float(cell_size), 1e-300)
+    half = 1e-6 * h  # only guards against round-off on cell walls
+    origin = corners.min(axis=(0, 1)) - h if len(corners) else np.zeros(3)
+    lo = np.floor((corners.min(axis=1) - half - origin) / h).astype(np.int64)
+    hi = np.floor((corners.max(axis=1) + half - origin) / h).astype(np.int64)
+    return _CellLayout(h, origin, lo, hi - lo + 1, hi.max(axis=0, initial=0) + 2)
+
+
+class TriangleGrid:
+    """Sparse uniform grid over the triangles ``faces`` of ``positions``.
+
+    Parameters
+    ----------
+    positions : (n, 3) float array
+    faces : (t, 3) int array
+    cell_size : float, optional
+        Edge of a cubic cell; the mean edge length of the triangles by default (smaller cells
+        cost more steps, larger ones more triangles per step).
+    cells : _CellLayout, optional
+        The layout already worked out (by :func:`triangle_index`); ``cell_size`` is then unused.
+    """
+
+    def __init__(
+        self,
+        positions: np.ndarray,
+        faces: np.ndarray,
+        cell_size: float | None = None,
+        cells: _CellLayout | None = None,
+    ) -> None:
+        self.positions = np.asarray(positions, dtype=np.float64)
+        self.faces = np.asarray(faces, dtype=np.int64)
+        if cells is None:
+            cells = _cell_layout(self.positions[self.faces], cell_size)
+        self.cell_size, self.origin, self.dims = cells.size, cells.origin, cells.dims
+        lo, span = cells.first, cells.span
+        count = span.prod(axis=1)
+        tri = np.repeat(np.arange(len(self.faces)), count)
+        local = np.arange(len(tri)) - np.repeat(np.cumsum(count) - count, count)
+        sx, sy = span[tri, 0], span[tri, 1]
+        cx = lo[tri, 0] + local % sx
+        cy = lo[tri, 1] + (local // sx) % sy
+        cz = lo[tri, 2] + local // (sx * sy)
+        keys = self._key(cx, cy, cz)
+        order = np.argsort(keys, kind="stable")
+        self.cell_triangles = tri[order]
+        self.cell_keys, self.cell_start, occupancy = np.unique(
+            keys[order], return_index=True, return_counts=True
+        )
+        self.cell_end = self.cell_start + occupancy
+        # The mean, over registrations, of the triangles sharing the cell.
+        self.crowding = float((occupancy**2).sum() / max(occupancy.sum(), 1))
+
+    def _key(self, cx: np.ndarray, cy: np.ndarray, cz: np.ndarray) -> np.ndarray:
+        return cx + self.dims[0] * (cy + self.dims[1] * cz)
+
+    def candidates_in(self, cell: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Triangles registered in each of the ``(k, 3)`` cells: ``(row, triangle)`` pairs."""
+        inside = np.all((cell >= 0) & (cell < self.dims), axis=1)
+        keys = np.where(inside, self._key(cell[:, 0], cell[:, 1], cell[:, 2]), -1)
+        slot = np.minimum(np.searchsorted(self.cell_keys, keys), len(self.cell_keys) - 1)
+        found = inside & (self.cell_keys[slot] == keys)
+        start = np.where(found, self.cell_start[slot], 0)
+        length = np.where(found, self.cell_end[slot] - start, 0)
+        row = np.repeat(np.arange(len(cell)), length)
+        offset = np.arange(len(row)) - np.repeat(np.cumsum(length) - length, length)
+        return row, self.cell_triangles[np.repeat(start, length) + offset]
 
 
 class TriangleTree:
@@ -82,7 +203,7 @@ class TriangleTree:
 
 
 def first_hits(
-    tree: TriangleTree,
+    index: TriangleGrid | TriangleTree,
     origins: np.ndarray,
     directions: np.ndarray,
     max_distance: float,
@@ -92,7 +213,8 @@ def first_hits(
 
     Parameters
     ----------
-    tree : TriangleTree
+    index : TriangleGrid or TriangleTree
+        From :func:`triangle_index`.
     origins, directions : (r, 3) float arrays
         Directions must be unit length.
     max_distance : float
@@ -102,17 +224,76 @@ def first_hits(
     """
     origins = np.asarray(origins, dtype=np.float64)
     directions = np.asarray(directions, dtype=np.float64)
+    corners = index.positions[index.faces]
+    edges = (corners[:, 0], corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    if isinstance(index, TriangleGrid):
+        return RayHits(*_walk(index, edges, origins, directions, max_distance, ignore_vertex))
     n_rays = len(origins)
     best_tri = np.full(n_rays, -1, dtype=np.int64)
     best_t = np.full(n_rays, np.inf)
-    corners = tree.positions[tree.faces]
-    edges = (corners[:, 0], corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     for start in range(0, n_rays, RAY_BATCH):
         batch = np.arange(start, min(start + RAY_BATCH, n_rays))
         own = None if ignore_vertex is None else ignore_vertex[batch]
-        tri, t = _trace(tree, edges, origins[batch], directions[batch], max_distance, own)
+        tri, t = _trace(index, edges, origins[batch], directions[batch], max_distance, own)
         best_tri[batch], best_t[batch] = tri, t
     return RayHits(best_tri, best_t)
+
+
+def _walk(
+    grid: TriangleGrid,
+    edges: tuple[np.ndarray, np.ndarray, np.ndarray],
+    origins: np.ndarray,
+    directions: np.ndarray,
+    max_distance: float,
+    own: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`first_hits` on a grid: every ray steps through its cells until its first hit."""
+    n_rays = len(origins)
+    best_t = np.full(n_rays, np.inf)
+    best_tri = np.full(n_rays, -1, dtype=np.int64)
+    h = grid.cell_size
+    local = (origins - grid.origin) / h
+    cell = np.floor(local).astype(np.int64)
+    step = np.where(directions >= 0, 1, -1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(directions != 0, 1.0 / directions, np.inf)
+        boundary = np.where(step > 0, cell + 1, cell)
+        t_max = np.where(directions != 0, (boundary - local) * h * inv, np.inf)
+        t_delta = np.where(directions != 0, h * np.abs(inv), np.inf)
+    v0, e1, e2 = edges
+    # The rays still walking, compacted as rays finish.
+    ray_id = np.arange(n_rays)
+    o, d = origins, directions
+    while len(ray_id):
+        which, tri = grid.candidates_in(cell)
+        if own is not None:
+            mine = np.any(grid.faces[tri] == own[which, None], axis=1)
+            which, tri = which[~mine], tri[~mine]
+        t = _crossing(o[which], d[which], v0[tri], e1[tri], e2[tri])
+        ray = ray_id[which]
+        ok = (t > 0) & (t <= max_distance) & (t <= best_t[ray])
+        if ok.any():
+            ray, tri, t = _nearest(ray[ok], tri[ok], t[ok])
+            # A triangle spans several cells, so an equally near crossing can come back in a
+            # later cell: the lowest triangle wins, as in the tree.
+            better = (t < best_t[ray]) | (tri < best_tri[ray])
+            best_t[ray[better]] = t[better]
+            best_tri[ray[better]] = tri[better]
+        # Step every ray into its next cell; it is finished once that cell starts beyond its
+        # best hit, beyond max_distance, or outside the grid.
+        axis = np.argmin(t_max, axis=1)
+        rows = np.arange(len(ray_id))
+        t_exit = t_max[rows, axis]
+        cell[rows, axis] += step[rows, axis]
+        t_max[rows, axis] += t_delta[rows, axis]
+        inside = np.all((cell >= 0) & (cell < grid.dims), axis=1)
+        going = (best_t[ray_id] >= t_exit) & (t_exit <= max_distance) & inside
+        if not going.all():
+            ray_id, cell, t_max = ray_id[going], cell[going], t_max[going]
+            t_delta, step, o, d = t_delta[going], step[going], o[going], d[going]
+            if own is not None:
+                own = own[going]
+    return best_tri, best_t
 
 
 def _trace(
@@ -123,7 +304,7 @@ def _trace(
     max_distance: float,
     own: np.ndarray | None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`first_hits` for one batch of rays."""
+    """:func:`first_hits` on a tree, for one batch of rays."""
     n_rays = len(origins)
     ray = np.arange(n_rays)
     node = np.zeros(n_rays, dtype=np.int64)
@@ -160,14 +341,21 @@ def _trace(
     which, tri, t = which[hit], tri[hit], t[hit]
     best_tri = np.full(n_rays, -1, dtype=np.int64)
     best_t = np.full(n_rays, np.inf)
-    if len(which):
-        order = np.lexsort((tri, t, which))
-        which, tri, t = which[order], tri[order], t[order]
-        first = np.ones(len(which), dtype=bool)
-        first[1:] = which[1:] != which[:-1]
-        best_tri[which[first]] = tri[first]
-        best_t[which[first]] = t[first]
+    which, tri, t = _nearest(which, tri, t)
+    best_tri[which], best_t[which] = tri, t
     return best_tri, best_t
+
+
+def _nearest(
+    ray: np.ndarray, tri: np.ndarray, t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The nearest of each ray's crossings ``(ray, tri, t)``, the lowest triangle among equally
+    near ones: one ``(ray, tri, t)`` per ray that has any."""
+    order = np.lexsort((tri, t, ray))
+    ray, tri, t = ray[order], tri[order], t[order]
+    first = np.ones(len(ray), dtype=bool)
+    first[1:] = ray[1:] != ray[:-1]
+    return ray[first], tri[first], t[first]
 
 
 def _morton_order(points: np.ndarray) -> np.ndarray:

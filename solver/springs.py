@@ -38,7 +38,7 @@ import numpy as np
 
 from .mesh_geometry import triangle_normals
 from .mesh_topology import PolygonMesh
-from .ray_casting import TriangleTree, first_hits
+from .ray_casting import first_hits, triangle_index
 
 EDGE, SHEAR, BEND, INTERNAL = 0, 1, 2, 3
 KIND_NAMES = ("edge", "shear", "bend", "internal")
@@ -268,7 +268,7 @@ def _cast_struts(
     rays = np.flatnonzero(used & (np.linalg.norm(inward, axis=1) > 0))
     if len(rays) == 0 or limit <= 0:
         return np.zeros((0, 2), dtype=np.int64), np.zeros(0)
-    hits = first_hits(TriangleTree(pts, tris), pts[rays], inward[rays], limit, ignore_vertex=rays)
+    hits = first_hits(triangle_index(pts, tris), pts[rays], inward[rays], limit, ignore_vertex=rays)
     ok = hits.triangle >= 0
     rays, tri, dist = rays[ok], hits.triangle[ok], hits.distance[ok]
     unit_face = face[tri] / np.maximum(np.linalg.norm(face[tri], axis=1), 1e-300)[:, None]

@@ -134,16 +134,35 @@ def brute_force_first_hits(positions, triangles, origins, directions, limit, own
     return np.where(found, nearest, -1), np.where(found, t[np.arange(len(t)), nearest], np.inf)
 
 
-@pytest.mark.parametrize("shape", ["cylinder with 96-gon caps", "icosphere", "tube"])
-def test_ray_casting_finds_the_nearest_crossing_of_every_ray(shape):
+def tube_around_a_fine_sphere():
+    """Triangles of two sizes: a coarse tube, a finely divided small ball inside it."""
+    positions, faces = tube(12, 10)
+    outer = polygon_mesh(faces, len(positions)).triangles
+    ball, inner = icosphere(3, radius=0.05)
+    ball = ball + [0.0, 0.0, 2.0]
+    return np.vstack([positions, ball]), np.vstack([outer, inner + len(positions)])
+
+
+@pytest.mark.parametrize(
+    "structure",
+    [ray_casting.TriangleGrid, ray_casting.TriangleTree, ray_casting.triangle_index],
+    ids=["grid", "tree", "chosen"],
+)
+@pytest.mark.parametrize(
+    "shape", ["cylinder with 96-gon caps", "icosphere", "tube", "tube around a fine sphere"]
+)
+def test_ray_casting_finds_the_nearest_crossing_of_every_ray(shape, structure):
     rng = np.random.default_rng(7)
     if shape == "icosphere":
-        positions, faces = icosphere(2)
+        positions, triangles = icosphere(2)
     elif shape == "tube":
         positions, faces = tube(12, 10)
+        triangles = polygon_mesh(faces, len(positions)).triangles
+    elif shape == "tube around a fine sphere":
+        positions, triangles = tube_around_a_fine_sphere()
     else:
         positions, faces = ngon_cylinder(96)
-    triangles = polygon_mesh(faces, len(positions)).triangles
+        triangles = polygon_mesh(faces, len(positions)).triangles
     # From every vertex: about inwards, and any way (grazing rays and misses too). Random
     # directions never pass exactly through an edge, where rounding could decide either way.
     origins = np.vstack([positions, positions])
@@ -153,8 +172,8 @@ def test_ray_casting_finds_the_nearest_crossing_of_every_ray(shape):
     )
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
     own = np.tile(np.arange(len(positions)), 2)
-    tree = ray_casting.TriangleTree(positions, triangles)
-    hits = ray_casting.first_hits(tree, origins, directions, 3.0, ignore_vertex=own)
+    index = structure(positions, triangles)
+    hits = ray_casting.first_hits(index, origins, directions, 3.0, ignore_vertex=own)
     expected, distance = brute_force_first_hits(positions, triangles, origins, directions, 3.0, own)
     assert (expected >= 0).sum() > 0.5 * len(origins)
     np.testing.assert_array_equal(hits.triangle, expected)
