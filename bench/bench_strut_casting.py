@@ -27,6 +27,7 @@ sys.path.insert(1, str(ROOT / "bench"))
 
 from cases import ict, makehuman  # noqa: E402
 from procedural_meshes import bent_tube_case, ngon_cylinder  # noqa: E402
+from result_files import write_markdown  # noqa: E402
 
 from solver import Transfer, ray_casting, springs  # noqa: E402
 
@@ -116,9 +117,7 @@ def main() -> int:
         f"triangle spans at most {ray_casting.CELLS_PER_TRIANGLE} cells on average; where it is "
         "not, the grid was timed once.",
     ]
-    args.markdown.parent.mkdir(parents=True, exist_ok=True)
-    args.markdown.write_text("\n".join(lines) + "\n")
-    print(f"wrote {args.markdown}")
+    write_markdown(args.markdown, lines)
     return 0
 
 

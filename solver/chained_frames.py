@@ -103,61 +103,54 @@ class ChainedTurns:
         self._lumped: np.ndarray | None = None
         self._lock = threading.Lock()  # siblings of a Transfer share one
 
-    def source_rotations(self, gradients: np.ndarray) -> np.ndarray:
-        """The rotation at every vertex of the source's (t, 3, 3) gradients, diffused a little."""
+    def source_means(self, gradients: np.ndarray) -> np.ndarray:
+        """The source's (t, 3, 3) gradients averaged at every vertex and diffused a little:
+        (n, 9) rows whose polar factors are the source's rotations there."""
         mean = vertex_means(self.corner_weights, self.mass, gradients)
         with self._lock:
             if self._diffusion is None:
                 reach = SOURCE_SMOOTHING_SHARE * self.frames.length
                 system, self._lumped = diffusion_system(self.mass, self._laplacian, reach)
                 self._diffusion = FactorizedSPD(system)
-        mean = self._diffusion.solve(self._lumped[:, None] * mean)
-        u = polar_rotations(mean.reshape(self.n, 3, 3))
-        u[self.mass <= 0] = np.eye(3)
-        return u
+        return self._diffusion.solve(self._lumped[:, None] * mean)
 
     def turn_gradients(self, gradients: np.ndarray, static: np.ndarray) -> np.ndarray:
         """The (t, 3, 3) ``gradients`` (in the aligned source's axes) in the target's frames,
         their rotations chained from the vertices the source holds still (``static``)."""
-        u = self.source_rotations(gradients)
+        means = self.source_means(gradients)
         r = self.frames.vertex
-        roots = self._roots(static, u)
+        roots = self._roots(static, means)
         distance, predecessor = dijkstra(
             self.graph, indices=roots, min_only=True, return_predecessors=True
         )[:2]
         reached = np.isfinite(distance)
         distance = np.where(reached, distance, 0.0)
-        is_root = predecessor < 0
-        parent = np.where(is_root, np.arange(self.n), predecessor)
-        depth = tree_depths(parent)
-        # start: where each vertex's stretch begins (its composition goes from there);
-        # ramp_start: for a vertex on a ramp, where the ramp (with its joint's reach) begins.
-        start = np.arange(self.n)
-        ramp_start = np.arange(self.n)
+        parent = np.where(predecessor < 0, np.arange(self.n), predecessor)
+        start = self._stretch_starts(parent, distance)
+        # The source's rotation U is needed only where a stretch starts: along the stretch
+        # from s to v the chain reaches G_v = G_s R_v U_s^T U_v R_v^T, and what it changes at
+        # v, G_v (R_v U_v R_v^T)^T, is then G_s R_v U_s^T R_v^T (U_v drops out). At a vertex
+        # that starts its own stretch (a root) the chain changes nothing.
+        chained = start != np.arange(self.n)
+        starts = np.unique(start[chained])
+        u = np.zeros_like(r)
+        u[starts] = polar_rotations(means[starts].reshape(-1, 3, 3))
+        u[self.mass <= 0] = np.eye(3)
         g = np.empty_like(r)
-        g[is_root] = r[is_root] @ u[is_root] @ np.transpose(r[is_root], (0, 2, 1))
-        order = np.argsort(depth, kind="stable")
-        bounds = np.searchsorted(depth[order], np.arange(1, depth.max(initial=0) + 2))
-        reach = JOINT_REACH * self.frames.length
-        for level in range(len(bounds) - 1):
-            vs = order[bounds[level] : bounds[level + 1]]
-            a = parent[vs]
-            settled_parent = ~self.ramp[a]
-            on_ramp = self.ramp[vs]
-            # A ramp begins at its settled parent, or at the start of that parent's stretch
-            # when the stretch is shorter than a joint's reach.
-            short = distance[a] - distance[start[a]] < reach
-            begins = np.where(short, start[a], a)
-            ramp_start[vs] = np.where(settled_parent, begins, ramp_start[a])
-            start[vs] = np.where(
-                on_ramp, ramp_start[vs], np.where(settled_parent, start[a], ramp_start[a])
-            )
+        hops = tree_depths(start)
+        for hop in range(hops[starts].max(initial=-1) + 1):
+            vs = starts[hops[starts] == hop]
             s = start[vs]
-            step = np.einsum("vji,vjk->vik", u[s], u[vs])
-            g[vs] = g[s] @ r[vs] @ step @ np.transpose(r[vs], (0, 2, 1))
+            if hop == 0:  # a root: its own turn
+                g[vs] = r[vs] @ u[vs] @ np.transpose(r[vs], (0, 2, 1))
+            else:
+                step = np.einsum("vji,vjk->vik", u[s], u[vs])
+                g[vs] = g[s] @ r[vs] @ step @ np.transpose(r[vs], (0, 2, 1))
         # What the chain changes at each vertex, against turning by the vertex's own frame:
-        # g (r u r^T)^T, the identity wherever the two agree (a joint at or below the turn).
-        change = g @ r @ np.transpose(u, (0, 2, 1)) @ np.transpose(r, (0, 2, 1))
+        # the identity wherever the two agree (a joint at or below the turn).
+        change = np.broadcast_to(np.eye(3), r.shape).copy()
+        vs, s = np.flatnonzero(chained), start[chained]
+        change[vs] = g[s] @ r[vs] @ np.transpose(u[s], (0, 2, 1)) @ np.transpose(r[vs], (0, 2, 1))
         change[~reached | ~self.vertex_used] = np.eye(3)
         differs = np.linalg.norm((change - np.eye(3)).reshape(self.n, 9), axis=1) > 1e-7
         turned = self.frames.turn_gradients(gradients)
@@ -168,21 +161,54 @@ class ChainedTurns:
             turned[where] = polar_rotations(corners) @ turned[where]
         return turned
 
-    def _roots(self, static: np.ndarray, u: np.ndarray) -> np.ndarray:
+    def _stretch_starts(self, parent: np.ndarray, distance: np.ndarray) -> np.ndarray:
+        """Where each vertex's stretch begins: its composition goes from there.
+
+        A vertex keeps its parent's start, but for the first vertex of a ramp below a settled
+        stretch: that ramp starts at its settled parent, or at the start of that parent's
+        stretch when the stretch is shorter than a joint's reach.
+        """
+        n = self.n
+        own = np.arange(n)
+        is_root = parent == own
+        head = ~is_root & self.ramp & ~self.ramp[parent]
+        # Each vertex's nearest head or root at or above it, by pointer jumping.
+        link = np.where(is_root | head, own, parent)
+        while True:
+            further = link[link]
+            if np.array_equal(further, link):
+                break
+            link = further
+        start = own.copy()
+        heads = np.flatnonzero(head)
+        # A head's start needs its parent's; heads are taken in order of the heads above them.
+        above = np.where(is_root, own, link[parent])
+        level = tree_depths(np.where(head | is_root, above, own))[heads]
+        reach = JOINT_REACH * self.frames.length
+        for depth in range(1, level.max(initial=0) + 1):
+            h = heads[level == depth]
+            a = parent[h]
+            s = start[link[a]]
+            start[h] = np.where(distance[a] - distance[s] < reach, s, a)
+        return start[link]
+
+    def _roots(self, static: np.ndarray, means: np.ndarray) -> np.ndarray:
         """Where the tree grows from: the vertices the source holds, and in each part holding
-        none, the vertex the source turns least."""
+        none, the vertex the source turns least (``means`` from :meth:`source_means`)."""
         used = self.vertex_used
         roots = np.flatnonzero(static & used)
         held = np.zeros(self.n_parts, dtype=bool)
         held[self.part[roots]] = True
         if held.all():
             return roots
+        members = np.flatnonzero(~held[self.part] & used)
+        u = polar_rotations(means[members].reshape(-1, 3, 3))
+        u[self.mass[members] <= 0] = np.eye(3)
         angle = rotation_angles(u)
         extra = []
-        for part in np.flatnonzero(~held):
-            members = np.flatnonzero((self.part == part) & used)
-            if len(members):
-                extra.append(members[np.argmin(angle[members])])
+        for part in np.unique(self.part[members]):
+            mine = np.flatnonzero(self.part[members] == part)
+            extra.append(members[mine[np.argmin(angle[mine])]])
         return np.concatenate([roots, np.array(extra, dtype=roots.dtype)])
 
 

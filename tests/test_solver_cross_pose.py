@@ -163,3 +163,50 @@ def test_the_coarse_probe_gives_the_field_the_fine_solve_gives(pose_degrees, mon
     for name in ("vertex", "triangle", "vertex_turned", "triangle_turned", "vertex_degrees"):
         assert np.array_equal(getattr(probed.frames, name), getattr(fine, name)), name
     assert fine.any_turned == (pose_degrees > 20.0)
+
+
+def stretch_starts_one_by_one(parent, distance, ramp, reach):
+    """Where each vertex's stretch begins, walking the tree a vertex at a time from its roots
+    (the rule of solver.chained_frames written out plainly)."""
+    n = len(parent)
+    children = [[] for _ in range(n)]
+    for v in range(n):
+        if parent[v] != v:
+            children[parent[v]].append(v)
+    start = np.arange(n)
+    ramp_start = np.arange(n)
+    queue = [v for v in range(n) if parent[v] == v]
+    while queue:
+        a = queue.pop()
+        for v in children[a]:
+            if ramp[a]:
+                ramp_start[v] = start[v] = ramp_start[a]
+            else:
+                short = distance[a] - distance[start[a]] < reach
+                ramp_start[v] = start[a] if short else a
+                start[v] = ramp_start[v] if ramp[v] else start[a]
+            queue.append(v)
+    return start
+
+
+def test_the_stretch_starts_follow_the_rule_vertex_by_vertex(parent):
+    from scipy.sparse.csgraph import dijkstra
+
+    from solver.chained_frames import JOINT_REACH
+
+    t = Transfer(parent.source_rest, parent.target_rest, parent.faces)
+    chain = t.setup.chained_turns
+    static = np.linalg.norm(parent.source_deformed - parent.source_rest, axis=1) < 1e-9
+    roots = np.flatnonzero(static)
+    distance, predecessor = dijkstra(
+        chain.graph, indices=roots, min_only=True, return_predecessors=True
+    )[:2]
+    tree = np.where(predecessor < 0, np.arange(chain.n), predecessor)
+    reach = JOINT_REACH * chain.frames.length
+    rng = np.random.default_rng(3)
+    # The target's own ramps, then ramps scattered at random: stretches nested many deep.
+    for ramp in (chain.ramp.copy(), rng.random(chain.n) < 0.3):
+        chain.ramp = ramp
+        expected = stretch_starts_one_by_one(tree, distance, ramp, reach)
+        assert (expected != np.arange(chain.n)).any()
+        np.testing.assert_array_equal(chain._stretch_starts(tree, distance), expected)
