@@ -74,8 +74,9 @@ class _CellLayout:
     dims: np.ndarray  # (3,) cells per axis
 
     @property
-    def registrations(self) -> int:
-        return int(self.span.prod(axis=1).sum())
+    def registrations(self) -> float:
+        """Cells registered over all triangles (a float: it may pass int64 on wild input)."""
+        return float(self.span.prod(axis=1, dtype=np.float64).sum())
 
     @property
     def numberable(self) -> bool:
@@ -145,6 +146,8 @@ class TriangleGrid:
 
     def candidates_in(self, cell: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Triangles registered in each of the ``(k, 3)`` cells: ``(row, triangle)`` pairs."""
+        if not len(self.cell_keys):
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
         inside = np.all((cell >= 0) & (cell < self.dims), axis=1)
         keys = np.where(inside, self._key(cell[:, 0], cell[:, 1], cell[:, 2]), -1)
         slot = np.minimum(np.searchsorted(self.cell_keys, keys), len(self.cell_keys) - 1)
@@ -183,6 +186,8 @@ class TriangleTree:
         extent = float(np.ptp(self.positions, axis=0).max()) if len(self.positions) else 1.0
         pad = 1e-9 * max(extent, float(np.abs(self.positions).max(initial=0.0)), 1e-300)
         filled = self.leaf_triangles >= 0
+        if not len(low):  # no triangles: every leaf is padding, out of every ray's reach
+            low = high = np.zeros((1, 3))
         index = np.where(filled, self.leaf_triangles, 0)
         low = np.where(filled[..., None], low[index], np.inf).min(axis=1) - pad
         high = np.where(filled[..., None], high[index], -np.inf).max(axis=1) + pad

@@ -180,6 +180,19 @@ def test_ray_casting_finds_the_nearest_crossing_of_every_ray(shape, structure):
     np.testing.assert_allclose(hits.distance, distance, rtol=1e-12)
 
 
+@pytest.mark.parametrize(
+    "structure",
+    [ray_casting.TriangleGrid, ray_casting.TriangleTree, ray_casting.triangle_index],
+    ids=["grid", "tree", "chosen"],
+)
+def test_rays_cast_against_no_triangles_hit_nothing(structure):
+    positions, _ = icosphere(1)
+    index = structure(positions, np.zeros((0, 3), dtype=np.int64))
+    directions = np.tile([0.0, 0.0, 1.0], (len(positions), 1))
+    hits = ray_casting.first_hits(index, positions, directions, 3.0)
+    assert (hits.triangle == -1).all() and np.isinf(hits.distance).all()
+
+
 def test_a_cylinder_with_ngon_caps_gets_a_strut_through_its_volume_from_every_vertex():
     # Blender's own cylinder: no vertex inside the caps, every strut ends on the far wall.
     positions, faces = ngon_cylinder(256, radius=1.0, depth=2.0)
