@@ -38,6 +38,7 @@ from solver.local_frames import (
     RotationField,
     corner_weights,
     dead_zone_factor,
+    diffusion_length,
     diffusion_system,
     rest_rotation_field,
     vertex_means,
@@ -68,13 +69,12 @@ def _aligned_source(t: TargetSetup) -> np.ndarray:
 
 def _length(t: TargetSetup) -> float:
     """The shipped field's smoothing length on this target."""
-    return SMOOTHING_LENGTH * float(np.sqrt(t.gradient.area.sum()))
+    return diffusion_length(t.gradient)
 
 
 def _corner_means(t: TargetSetup, per_triangle: np.ndarray) -> np.ndarray:
     """Area-weighted means of per-triangle (t, 3, 3) matrices at every vertex, and the mass."""
-    weights = corner_weights(t.triangles, t.gradient.triangle_areas, t.n_vertices)
-    mass = np.asarray(weights.sum(axis=1)).ravel()
+    weights, mass = corner_weights(t.triangles, t.gradient.triangle_areas, t.n_vertices)
     return vertex_means(weights, mass, per_triangle).reshape(-1, 3, 3), mass
 
 

@@ -83,8 +83,7 @@ class ChainedTurns:
         smoothing_length = frames.length
         self.vertex_used = vertex_used
         self.n_parts, self.part = components
-        self.corner_weights = corner_weights(triangles, area, n)
-        self.mass = np.asarray(self.corner_weights.sum(axis=1)).ravel()
+        self.corner_weights, self.mass = corner_weights(triangles, area, n)
         self.usable = area > 0
         lengths = np.linalg.norm(target_rest[edges[:, 0]] - target_rest[edges[:, 1]], axis=1)
         lengths = np.maximum(lengths, 1e-12 * max(smoothing_length, 1e-300))
@@ -137,7 +136,7 @@ class ChainedTurns:
         u[starts] = polar_rotations(means[starts].reshape(-1, 3, 3))
         u[self.mass <= 0] = np.eye(3)
         g = np.empty_like(r)
-        hops = tree_depths(start)
+        hops, _ = tree_depths(start)
         for hop in range(hops[starts].max(initial=-1) + 1):
             vs = starts[hops[starts] == hop]
             s = start[vs]
@@ -172,18 +171,13 @@ class ChainedTurns:
         own = np.arange(n)
         is_root = parent == own
         head = ~is_root & self.ramp & ~self.ramp[parent]
-        # Each vertex's nearest head or root at or above it, by pointer jumping.
-        link = np.where(is_root | head, own, parent)
-        while True:
-            further = link[link]
-            if np.array_equal(further, link):
-                break
-            link = further
+        # Each vertex's nearest head or root at or above it.
+        _, link = tree_depths(np.where(is_root | head, own, parent))
         start = own.copy()
         heads = np.flatnonzero(head)
         # A head's start needs its parent's; heads are taken in order of the heads above them.
         above = np.where(is_root, own, link[parent])
-        level = tree_depths(np.where(head | is_root, above, own))[heads]
+        level = tree_depths(np.where(head | is_root, above, own))[0][heads]
         reach = JOINT_REACH * self.frames.length
         for depth in range(1, level.max(initial=0) + 1):
             h = heads[level == depth]
@@ -212,15 +206,15 @@ class ChainedTurns:
         return np.concatenate([roots, np.array(extra, dtype=roots.dtype)])
 
 
-def tree_depths(parent: np.ndarray) -> np.ndarray:
-    """Number of steps from each vertex to its tree's root (``parent[root] == root``), by
-    pointer jumping."""
+def tree_depths(parent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Number of steps from each vertex to its tree's root (``parent[root] == root``), and
+    that root, by pointer jumping."""
     n = len(parent)
     jump = parent.copy()
     depth = (jump != np.arange(n)).astype(np.int64)
     while True:
         further = depth[jump]
         if not further.any():
-            return depth
+            return depth, jump  # every jump has reached a root (depth 0)
         depth = depth + further
         jump = jump[jump]

@@ -103,6 +103,13 @@ class RotationField:
         return out
 
 
+def diffusion_length(
+    gradient: GradientOperator, smoothing_length: float = SMOOTHING_LENGTH
+) -> float:
+    """The field's diffusion length on a mesh: ``smoothing_length`` times ``sqrt(area)``."""
+    return smoothing_length * float(np.sqrt(gradient.area.sum()))
+
+
 def largest_dropped_angle(dead_zone_degrees: tuple[float, float]) -> float:
     """The angle (radians) below which a turn keeps less than the dead zone's lower end: a
     target turned nowhere by more counts as unturned as a whole."""
@@ -160,7 +167,7 @@ def rest_rotation_field(
         resolves it tells cheaply when no part is turned at all (the unturned field is
         returned without the fine solve).
     """
-    length = smoothing_length * np.sqrt(float(gradient.area.sum()))
+    length = diffusion_length(gradient, smoothing_length)
     levels = list(hierarchy)
     # A target in the source's own pose (the common case) has no part turned by as much as
     # the dead zone: a coarse level that still resolves the diffusion length shows that for a
@@ -239,18 +246,22 @@ def bulk_rotation(rotations: np.ndarray, mass: np.ndarray, within: float) -> np.
     return polar_rotations((mass[members] @ flat[members]).reshape(1, 3, 3))[0]
 
 
-def corner_weights(triangles: np.ndarray, area: np.ndarray, n_vertices: int) -> sp.csr_matrix:
-    """(n, t) weights of each triangle at its corners: a third of its ``area`` each."""
+def corner_weights(
+    triangles: np.ndarray, area: np.ndarray, n_vertices: int
+) -> tuple[sp.csr_matrix, np.ndarray]:
+    """(n, t) weights of each triangle at its corners, a third of its ``area`` each, and each
+    vertex's mass (their row sums)."""
     t_all = len(triangles)
-    return sp.csr_matrix(
+    weights = sp.csr_matrix(
         (np.repeat(area / 3.0, 3), (triangles.ravel(), np.repeat(np.arange(t_all), 3))),
         shape=(n_vertices, t_all),
     )
+    return weights, np.asarray(weights.sum(axis=1)).ravel()
 
 
 def vertex_means(weights: sp.csr_matrix, mass: np.ndarray, matrices: np.ndarray) -> np.ndarray:
-    """(n, 9) area-weighted means at the vertices of (t, 3, 3) ``matrices`` (``weights`` from
-    :func:`corner_weights`, ``mass`` their row sums); the identity where a vertex has no area."""
+    """(n, 9) area-weighted means at the vertices of (t, 3, 3) ``matrices`` (``weights`` and
+    ``mass`` from :func:`corner_weights`); the identity where a vertex has no area."""
     has_area = mass > 0
     mean = np.zeros((len(mass), 9))
     weighted = weights @ matrices.reshape(len(matrices), 9)
@@ -285,8 +296,7 @@ def smoothed_rotations(
     """
     n = len(target_rest)
     q = deformation_gradients(source_rest, target_rest, triangles, gradient.valid)
-    weights = corner_weights(triangles, gradient.triangle_areas, n)
-    mass = np.asarray(weights.sum(axis=1)).ravel()
+    weights, mass = corner_weights(triangles, gradient.triangle_areas, n)
     mean = vertex_means(weights, mass, q)
     has_area = mass > 0
     if length > 0 and has_area.any():

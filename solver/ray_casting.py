@@ -55,7 +55,7 @@ def triangle_index(positions: np.ndarray, faces: np.ndarray) -> TriangleGrid | T
     """
     positions = np.asarray(positions, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
-    cells = _cell_layout(positions[faces], None)
+    cells = _cell_layout(positions[faces])
     if cells.registrations <= CELLS_PER_TRIANGLE * max(len(faces), 1) and cells.numberable:
         grid = TriangleGrid(positions, faces, cells=cells)
         if grid.crowding <= CROWDED_CELL:
@@ -84,12 +84,11 @@ class _CellLayout:
         return float(np.prod(self.dims, dtype=np.float64)) < 2.0**62
 
 
-def _cell_layout(corners: np.ndarray, cell_size: float | None) -> _CellLayout:
-    """Cells of ``cell_size`` (the mean edge length by default) over triangles' ``corners``."""
-    if cell_size is None:
-        sides = corners - np.roll(corners, 1, axis=1)
-        cell_size = float(np.linalg.norm(sides, axis=2).mean()) if len(sides) else 1.0
-    h = max(float(cell_size), 1e-300)
+def _cell_layout(corners: np.ndarray) -> _CellLayout:
+    """Cubic cells over triangles' ``corners``, as large as their mean edge: smaller cells cost
+    the rays more steps, larger ones more triangles per step (docs/benchmarks.md)."""
+    sides = corners - np.roll(corners, 1, axis=1)
+    h = max(float(np.linalg.norm(sides, axis=2).mean()) if len(sides) else 1.0, 1e-300)
     half = 1e-6 * h  # only guards against round-off on cell walls
     origin = corners.min(axis=(0, 1)) - h if len(corners) else np.zeros(3)
     lo = np.floor((corners.min(axis=1) - half - origin) / h).astype(np.int64)
@@ -104,24 +103,20 @@ class TriangleGrid:
     ----------
     positions : (n, 3) float array
     faces : (t, 3) int array
-    cell_size : float, optional
-        Edge of a cubic cell; the mean edge length of the triangles by default (smaller cells
-        cost more steps, larger ones more triangles per step).
     cells : _CellLayout, optional
-        The layout already worked out (by :func:`triangle_index`); ``cell_size`` is then unused.
+        The layout already worked out (by :func:`triangle_index`).
     """
 
     def __init__(
         self,
         positions: np.ndarray,
         faces: np.ndarray,
-        cell_size: float | None = None,
         cells: _CellLayout | None = None,
     ) -> None:
         self.positions = np.asarray(positions, dtype=np.float64)
         self.faces = np.asarray(faces, dtype=np.int64)
         if cells is None:
-            cells = _cell_layout(self.positions[self.faces], cell_size)
+            cells = _cell_layout(self.positions[self.faces])
         self.cell_size, self.origin, self.dims = cells.size, cells.origin, cells.dims
         lo, span = cells.first, cells.span
         count = span.prod(axis=1)
