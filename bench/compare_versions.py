@@ -103,8 +103,7 @@ def main() -> None:
         ratios["further"].append(med["after"][1] / med["before"][1])
         print(
             f"| {name} | {med['before'][0]:.2f} | {med['after'][0]:.2f} | {med['before'][1]:.2f} "
-            f"| {med['after'][1]:.2f} | {its[0]} / {its[1]} | "
-            f"{med['after'][1] / med['before'][1]:.2f} |"
+            f"| {med['after'][1]:.2f} | {its[0]} / {its[1]} | {ratios['further'][-1]:.2f} |"
         )
     iterations = {
         label: statistics.median(row[3] for row in rounds[0]) for label, rounds in runs.items()

@@ -163,23 +163,7 @@ def cross_pose_limb_case(vertices: int = 3000, pose_degrees: float = 60.0) -> Tr
     the source bends its own straight tube by 70 degrees at z in [3.5, 4.5] towards +y, across
     that plane. The reference bends the target's unposed tube the same way, then poses it.
     """
-    source, target0, faces = _cross_pose_tubes(vertices)
-    pose = np.radians(pose_degrees)
-
-    def elbow(points):
-        return bend_toward(points, np.radians(70.0), 3.5, 4.5, np.pi / 2)
-
-    def stand(points):
-        return bend_toward(points, pose, 1.5, 2.5, 0.0)
-
-    return TransferCase(
-        f"cross-pose limb {len(source)}",
-        source,
-        elbow(source),
-        stand(target0),
-        stand(elbow(target0)),
-        faces,
-    )
+    return _two_joint_case("cross-pose limb", vertices, pose_degrees, (1.5, 2.5), 70.0, (3.5, 4.5))
 
 
 def cross_pose_parent_case(vertices: int = 3000, pose_degrees: float = 60.0) -> TransferCase:
@@ -190,22 +174,35 @@ def cross_pose_parent_case(vertices: int = 3000, pose_degrees: float = 60.0) -> 
     at z in [1.5, 2.5], towards +y. The joint the source bends carries the target's turned
     part along as it stands: the reference poses the target first, then bends its waist.
     """
-    source, target0, faces = _cross_pose_tubes(vertices)
-    pose = np.radians(pose_degrees)
+    return _two_joint_case(
+        "cross-pose parent joint", vertices, pose_degrees, (3.5, 4.5), 50.0, (1.5, 2.5)
+    )
 
-    def waist(points):
-        return bend_toward(points, np.radians(50.0), 1.5, 2.5, np.pi / 2)
+
+def _two_joint_case(
+    name: str,
+    vertices: int,
+    pose_degrees: float,
+    pose_at: tuple[float, float],
+    bend_degrees: float,
+    bend_at: tuple[float, float],
+) -> TransferCase:
+    """The target posed at one joint (towards +x), the source bent at another (towards +y).
+
+    The reference bends the target's unposed tube at both joints, the upper one first: a
+    joint's bend carries what lies above it as it stands.
+    """
+    source, target0, faces = _cross_pose_tubes(vertices)
+
+    def bend(points):
+        return bend_toward(points, np.radians(bend_degrees), *bend_at, np.pi / 2)
 
     def stand(points):
-        return bend_toward(points, pose, 3.5, 4.5, 0.0)
+        return bend_toward(points, np.radians(pose_degrees), *pose_at, 0.0)
 
+    upper, lower = (bend, stand) if bend_at[0] > pose_at[0] else (stand, bend)
     return TransferCase(
-        f"cross-pose parent joint {len(source)}",
-        source,
-        waist(source),
-        stand(target0),
-        waist(stand(target0)),
-        faces,
+        f"{name} {len(source)}", source, bend(source), stand(target0), lower(upper(target0)), faces
     )
 
 
