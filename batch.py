@@ -566,8 +566,8 @@ class BatchRun:
     def say_key(self, target, pending) -> None:
         info = pending.info
         self.say(
-            f"'{target.name}': key '{pending.name}' {info.iterations} iterations, relative "
-            f"residual {info.relative_residual:.1e}, {info.seconds.get('total', 0.0):.2f} s"
+            f"'{target.name}': key '{pending.name}' {info.iterations} iterations, still moving "
+            f"{info.remaining_move:.0e} of the size, {info.seconds.get('total', 0.0):.2f} s"
         )
 
     def frame_progress(self, done: int, total: int, what: str) -> None:
@@ -650,6 +650,7 @@ def _figures(info) -> dict:
     return {
         "iterations": info.iterations,
         "relative_residual": info.relative_residual,
+        "remaining_move": info.remaining_move,
         "seconds": info.seconds.get("total", 0.0),
         "inverted_triangles": info.inverted_triangles,
         "converged": info.converged,

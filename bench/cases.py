@@ -62,6 +62,49 @@ def makehuman(targets=(1, 2), poses=True, expressions=True) -> list[TransferCase
     return out
 
 
+def makehuman_pairs(poses=True, expressions=True) -> list[TransferCase]:
+    """Every body onto every other (six ordered pairs): the units and poses of
+    :func:`makehuman` with each body as the source in turn, so that no one source's build
+    decides a design."""
+    path = SHARED / "makehuman" / "makehuman_dev.npz"
+    if not path.exists():
+        return []
+    d = np.load(path)
+    faces = Polygons(d["poly_sizes"], d["poly_indices"])
+    rest = d["rest"].astype(np.float64)
+    out = []
+    for s in range(len(rest)):
+        for k in range(len(rest)):
+            if s == k:
+                continue
+            if poses:
+                for p, name in enumerate(d["pose_names"]):
+                    out.append(
+                        TransferCase(
+                            f"makehuman {name} {s}->{k}",
+                            rest[s],
+                            d["posed"][s, p],
+                            rest[k],
+                            d["posed"][k, p],
+                            faces,
+                        )
+                    )
+            if expressions:
+                for u, name in enumerate(d["unit_names"]):
+                    out.append(
+                        TransferCase(
+                            f"makehuman {name} {s}->{k}",
+                            rest[s],
+                            d["expr"][s, u],
+                            rest[k],
+                            d["expr"][k, u],
+                            faces,
+                            expression=True,
+                        )
+                    )
+    return out
+
+
 def ict(subjects=(0, 2), expressions=None) -> list[TransferCase]:
     """ICT neutral onto subjects; the reference is the linear model's own answer."""
     path = SHARED / "ict_facekit" / "ict_family.npz"
@@ -134,54 +177,113 @@ def axis_angle(axis, degrees: float) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
 
 
-def composed(targets=(1, 2), pairs=COMPOSED_POSES) -> list[TransferCase]:
-    """Cross-pose cases posed here with MakeHuman's rig (makehuman_rig_dev.npz): body 0 in
-    its rest takes pose B; body k stands in rest pose A; the reference is body k in A, then
-    B (each bone's local rotation A after B), all by linear blend skinning with the rig's own
-    weights and each body's own joints."""
-    base = SHARED / "makehuman"
-    paths = [base / n for n in ("makehuman_dev.npz", "makehuman_rig_dev.npz")]
-    paths.append(base / "makehuman_crosspose_dev.npz")
-    if not all(p.exists() for p in paths):
-        return []
-    bodies, rig = np.load(paths[0]), np.load(paths[1])
-    spec = json.loads(str(np.load(paths[2])["pose_spec_json"]))
-    bones = [str(b) for b in rig["bone_names"]]
-    parent = rig["bone_parent"]
-    weights = np.zeros((len(bodies["rest"][0]), len(bones)))
-    np.add.at(weights, (rig["weight_vertex"], rig["weight_bone"]), rig["weight_value"])
-    faces = Polygons(bodies["poly_sizes"], bodies["poly_indices"])
+class Rig:
+    """MakeHuman's rig and weights (makehuman_rig_dev.npz) with the pose specs of
+    makehuman_crosspose_dev.npz: poses the three bodies of makehuman_dev.npz by linear blend
+    skinning, each with its own joints, as the data's ``how`` describes. A pose is a spec's
+    name or a ``{bone: [axis, degrees]}`` dict; several are composed, the last applied first
+    in each bone's rest frame (``A+B`` is ``skin(body, A, B)``)."""
 
-    def skin(body: int, points: np.ndarray, *poses: str) -> np.ndarray:
-        heads = rig["bone_head"][body].astype(np.float64)
+    def __init__(self) -> None:
+        base = SHARED / "makehuman"
+        self.bodies = np.load(base / "makehuman_dev.npz")
+        self.rig = np.load(base / "makehuman_rig_dev.npz")
+        self.spec = json.loads(str(np.load(base / "makehuman_crosspose_dev.npz")["pose_spec_json"]))
+        self.bones = [str(b) for b in self.rig["bone_names"]]
+        self.parent = self.rig["bone_parent"]
+        rest = self.bodies["rest"]
+        self.weights = np.zeros((len(rest[0]), len(self.bones)))
+        np.add.at(
+            self.weights,
+            (self.rig["weight_vertex"], self.rig["weight_bone"]),
+            self.rig["weight_value"],
+        )
+        self.faces = Polygons(self.bodies["poly_sizes"], self.bodies["poly_indices"])
+
+    @staticmethod
+    def available() -> bool:
+        names = ("makehuman_dev.npz", "makehuman_rig_dev.npz", "makehuman_crosspose_dev.npz")
+        return all((SHARED / "makehuman" / n).exists() for n in names)
+
+    def rest(self, body: int) -> np.ndarray:
+        return self.bodies["rest"][body].astype(np.float64)
+
+    def pose(self, name_or_spec, scale: float = 1.0) -> dict:
+        """A pose spec, its angles scaled by ``scale`` (a pose a fraction of the way)."""
+        spec = self.spec[name_or_spec] if isinstance(name_or_spec, str) else name_or_spec
+        return {bone: [axis, degrees * scale] for bone, (axis, degrees) in spec.items()}
+
+    def skin(self, body: int, points: np.ndarray, *poses) -> np.ndarray:
+        """``points`` (the body's rest or a sculpt of it) posed by ``poses`` composed."""
+        specs = [self.pose(p) for p in poses]
+        heads = self.rig["bone_head"][body].astype(np.float64)
         world: list[np.ndarray] = []
-        for b, bone in enumerate(bones):
+        for b, bone in enumerate(self.bones):
             local = np.eye(3)
-            for pose in poses:
-                if bone in spec[pose]:
-                    local = local @ axis_angle(*spec[pose][bone])
+            for spec in specs:
+                if bone in spec:
+                    local = local @ axis_angle(*spec[bone])
             m = np.eye(4)
             m[:3, :3] = local
             m[:3, 3] = heads[b] - local @ heads[b]
-            world.append(m if parent[b] < 0 else world[parent[b]] @ m)
-        blended = np.einsum("vb,bij->vij", weights, np.array(world))
+            world.append(m if self.parent[b] < 0 else world[self.parent[b]] @ m)
+        blended = np.einsum("vb,bij->vij", self.weights, np.array(world))
         return np.einsum("vij,vj->vi", blended[:, :3, :3], points) + blended[:, :3, 3]
 
-    source = bodies["rest"][0].astype(np.float64)
+
+def composed(targets=(1, 2), pairs=COMPOSED_POSES) -> list[TransferCase]:
+    """Cross-pose cases posed here with MakeHuman's rig (:class:`Rig`): body 0 in its rest
+    takes pose B; body k stands in rest pose A; the reference is body k in A, then B (each
+    bone's local rotation A after B)."""
+    if not Rig.available():
+        return []
+    rig = Rig()
+    source = rig.rest(0)
     out = []
     for k in targets:
-        target = bodies["rest"][k].astype(np.float64)
+        target = rig.rest(k)
         for a, b in pairs:
             out.append(
                 TransferCase(
                     f"composed {a}+{b} 0->{k}",
                     source,
-                    skin(0, source, b),
-                    skin(k, target, a),
-                    skin(k, target, a, b),
-                    faces,
+                    rig.skin(0, source, b),
+                    rig.skin(k, target, a),
+                    rig.skin(k, target, a, b),
+                    rig.faces,
                 )
             )
+    return out
+
+
+RATIO_POSES = ("left_elbow_bent", "right_arm_lifted", "knee_left_bent", "torso_bend")
+RATIOS = (0.25, 0.5, 1.5)
+
+
+def ratio_cases(targets=(1, 2), poses=RATIO_POSES, ratios=RATIOS) -> list[TransferCase]:
+    """A pose transferred at a ratio against the target posed that fraction of the way
+    (every joint's angle scaled): body 0 takes pose B whole, body k is the target, the
+    reference is body k in B with its angles times the ratio (:class:`Rig`)."""
+    if not Rig.available():
+        return []
+    rig = Rig()
+    source = rig.rest(0)
+    out = []
+    for k in targets:
+        target = rig.rest(k)
+        for b in poses:
+            for ratio in ratios:
+                out.append(
+                    TransferCase(
+                        f"ratio {b} x{ratio} 0->{k}",
+                        source,
+                        rig.skin(0, source, b),
+                        target,
+                        rig.skin(k, target, rig.pose(b, ratio)),
+                        rig.faces,
+                        ratio=ratio,
+                    )
+                )
     return out
 
 

@@ -100,6 +100,8 @@ class TransferCase:
 
     ``expression`` cases are measured where they lie (a static region holds them in place);
     the others after a rigid fit onto the reference, as nothing holds a posed body there.
+    ``ratio`` is the ratio the case is transferred at (its reference is that fraction of the
+    deformation).
     """
 
     name: str
@@ -109,6 +111,7 @@ class TransferCase:
     reference: np.ndarray
     faces: Polygons
     expression: bool = False
+    ratio: float = 1.0
 
     def relative_error(self, result: np.ndarray) -> float:
         """``rel = RMS |Y - reference| / RMS |reference - T|`` over the vertices, after a rigid
@@ -282,3 +285,38 @@ def ngon_cylinder(
     sizes = np.concatenate([np.full(segments, 4), [segments, segments]])
     indices = np.concatenate([quads.ravel(), s[::-1], s + segments])
     return np.vstack([bottom, top]), Polygons(sizes, indices)
+
+
+def rippled_tube_case(vertices: int = 3000, stretch: float = 3.5) -> TransferCase:
+    """A tube stretched along its axis onto a target whose skin ripples.
+
+    The source is a round tube; the target's radius ripples along the axis (ridges about two
+    rings apart, tilting its triangles by up to some 40 degrees against the tube's axis). The
+    source's middle section is stretched ``stretch`` times along the axis: taken in each
+    rippled triangle's own frame that stretch is another gradient, so the gradient transfer is
+    ambiguous there and the springs decide (:mod:`solver.gradient_ambiguity`). The reference
+    stretches the target's section along the axis the same way, ripples and all.
+    """
+    segments = max(8, round(float(np.sqrt(vertices / 6.0))))
+    rings = max(3, round(vertices / segments))
+    length, radius = 6.0, 0.5
+    spacing = length / (rings - 1)
+
+    def ripples(z, a):
+        r = radius * (1.0 + 0.25 * np.sin(np.pi * z / (2.0 * spacing)))
+        return r, r
+
+    source, faces = tube(rings, segments, length, radius)
+    target, _ = tube(rings, segments, length, radius, profile=ripples)
+
+    def stretched(points):
+        z = points[:, 2]
+        low, high = 2.0, 3.0
+        inside = np.clip(z, low, high) - low
+        out = np.array(points, copy=True)
+        out[:, 2] = z + (stretch - 1.0) * inside
+        return out
+
+    return TransferCase(
+        f"rippled tube {len(source)}", source, stretched(source), target, stretched(target), faces
+    )

@@ -24,8 +24,8 @@ RATIO_LIMIT = MAX_RATIO  # the solver's ratios: [-RATIO_LIMIT, RATIO_LIMIT]
 
 
 class QualityPreset(NamedTuple):
-    """A Quality choice: the solver's stopping tolerance (net force relative to its value at the
-    target rest) and a cap on each stage's minimiser iterations."""
+    """A Quality choice: the solver's stopping rule (it stops when no vertex would move further
+    than ``tolerance`` times the mesh's size) and a cap on each stage's iterations."""
 
     label: str
     tolerance: float
@@ -33,17 +33,17 @@ class QualityPreset(NamedTuple):
 
     @property
     def tolerance_text(self) -> str:
-        """The tolerance as it is written: ``1e-3``, ``3e-5``."""
+        """The tolerance as it is written: ``1e-4``, ``3e-6``."""
         return f"{self.tolerance:.0e}".replace("e-0", "e-")
 
 
-# "balanced" is the solver's own default tolerance, the loosest within 1% of an edge of a far
-# tighter solve on every benchmark case (bench/tolerance_study.py); "fast" is for previews and
-# quick looks, "precise" for a result that must not move when solved again.
+# "balanced" is the solver's own default, within a few hundredths of an edge of a far tighter
+# solve on every case measured (bench/stopping_rule.py); "fast" is for previews and quick
+# looks, "precise" for a result that must not move when solved again.
 QUALITY_PRESETS: dict[str, QualityPreset] = {
-    "fast": QualityPreset("Fast", 1e-3, 300),
+    "fast": QualityPreset("Fast", 1e-4, 300),
     "balanced": QualityPreset("Balanced", DEFAULT_TOLERANCE, 1000),
-    "precise": QualityPreset("Precise", 1e-6, 5000),
+    "precise": QualityPreset("Precise", 1e-7, 5000),
 }
 QUALITIES = tuple(QUALITY_PRESETS)
 TRANSFER_METHODS = METHODS
@@ -62,10 +62,14 @@ assert tuple(item[0] for item in METHOD_ITEMS) == TRANSFER_METHODS
 
 
 def quality_description(quality: str) -> str:
-    """``"Tolerance 1e-3, at most 300 iterations"``: what a preset means, from the table."""
+    """What a preset means, from the table: ``"Stops when no vertex would move more than 1e-4
+    of the mesh's size; at most 300 iterations"``."""
     preset = QUALITY_PRESETS[quality]
     default = " (the solver's default)" if preset.tolerance == DEFAULT_TOLERANCE else ""
-    return f"Tolerance {preset.tolerance_text}, at most {preset.max_iterations} iterations{default}"
+    return (
+        f"Stops when no vertex would move more than {preset.tolerance_text} of the mesh's size; "
+        f"at most {preset.max_iterations} iterations{default}"
+    )
 
 
 QUALITY_ITEMS = tuple(

@@ -237,10 +237,10 @@ def accept(pair: Pair, recipe: KeyRecipe, result: TransferResult, key_name: str)
     if not info.converged and not recipe.options.accept_unconverged:
         what = f"key '{key_name}' on '{pair.target_name}'"
         raise NotConvergedError(
-            f"The solve of {what} did not converge: relative residual "
-            f"{info.relative_residual:.1e} after {info.iterations} iterations (tolerance "
-            f"{info.tolerance:.0e}). Nothing was written; try the 'precise' quality, or allow "
-            "unconverged results",
+            f"The solve of {what} did not converge: a vertex would still move "
+            f"{info.remaining_move:.0e} of the mesh's size after {info.iterations} iterations "
+            f"(the quality stops at {info.tolerance:.0e}). Nothing was written; try the "
+            "'precise' quality, or allow unconverged results",
             info,
             pair.target_name,
             key_name,

@@ -63,7 +63,7 @@ class STRETCH_TRANSFER_OT_solve_again(_OnListedKey, bpy.types.Operator):
             self.report({"WARNING"}, warning)
         return (
             f"Solved '{key_name}' on '{ob.name}' at ratio {record.ratio:.2f} "
-            f"(relative residual {outcome.info.relative_residual:.1e})"
+            f"(still moving {outcome.info.remaining_move:.0e} of the mesh's size)"
         )
 
 

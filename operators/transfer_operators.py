@@ -104,8 +104,8 @@ def _summary(outcomes: list[api.TransferOutcome]) -> str:
     names = ", ".join(f"'{o.key.name}'" for o in outcomes[:3])
     more = f" and {len(outcomes) - 3} more" if len(outcomes) > 3 else ""
     targets = ", ".join(f"'{name}'" for name in dict.fromkeys(o.target.name for o in outcomes))
-    worst = max(o.info.relative_residual for o in outcomes)
-    return f"Wrote {names}{more} on {targets} (largest relative residual {worst:.1e})"
+    worst = max(o.info.remaining_move for o in outcomes)
+    return f"Wrote {names}{more} on {targets} (still moving at most {worst:.0e} of the size)"
 
 
 class STRETCH_TRANSFER_OT_transfer(_TransferOnTargets, bpy.types.Operator):

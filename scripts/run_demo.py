@@ -175,8 +175,8 @@ def run_transfer(api, source, sculpted, target) -> list:
     for outcome in outcomes:
         info = outcome.info
         print(
-            f"  {outcome.key.name:<10} {info.iterations:4d} iterations, relative residual "
-            f"{info.relative_residual:.1e}, {info.seconds.get('total', 0.0):.2f} s"
+            f"  {outcome.key.name:<10} {info.iterations:4d} iterations, still moving "
+            f"{info.remaining_move:.0e} of the size, {info.seconds.get('total', 0.0):.2f} s"
         )
         for warning in outcome.warnings:
             print(f"    warning: {warning}")

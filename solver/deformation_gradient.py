@@ -17,8 +17,10 @@ import scipy.sparse as sp
 
 from .matrices_3x3 import inverse_3x3, scale_rotations
 from .mesh_geometry import triangle_edges
+from .mesh_topology import any_corner
 from .multigrid import MultigridPreconditioner, conjugate_gradients
 from .sparse_factorization import FactorizedSPD
+from .spring_energy import TriangleBlocks
 
 
 def triangle_frames(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
@@ -30,10 +32,24 @@ def triangle_frames(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
 
 
 def deformation_gradients(
-    rest: np.ndarray, deformed: np.ndarray, triangles: np.ndarray, valid: np.ndarray
+    rest: np.ndarray,
+    deformed: np.ndarray,
+    triangles: np.ndarray,
+    valid: np.ndarray,
+    rest_inverses: np.ndarray | None = None,
 ) -> np.ndarray:
-    """(t, 3, 3) source deformation gradients; identity on triangles not ``valid``."""
+    """(t, 3, 3) source deformation gradients; identity on triangles not ``valid``.
+
+    ``rest_inverses`` (t, 3, 3), the inverses of the rest's :func:`triangle_frames`, saves
+    their cost when many shapes of one rest are measured; then the gradients are found only on
+    triangles a vertex of which moves, the others keeping the identity exactly.
+    """
     q = np.broadcast_to(np.eye(3), (len(triangles), 3, 3)).copy()
+    if rest_inverses is not None:
+        moved = (rest != deformed).any(axis=1)
+        rows = np.flatnonzero(valid & any_corner(moved, triangles))
+        q[rows] = triangle_frames(deformed, triangles[rows]) @ rest_inverses[rows]
+        return q
     if valid.any():
         f_rest = triangle_frames(rest, triangles[valid])
         f_def = triangle_frames(deformed, triangles[valid])
@@ -65,11 +81,6 @@ class GradientPowers:
         return scale_rotations(self.rotation, power) @ stretch
 
 
-def gradient_power(q: np.ndarray, power: float) -> np.ndarray:
-    """``Q**power`` (see :class:`GradientPowers`)."""
-    return q if power == 1.0 else GradientPowers(q)(power)
-
-
 class GradientOperator:
     """Per-triangle gradient operator ``G`` (3t x n) and areas of a target mesh.
 
@@ -93,14 +104,20 @@ class GradientOperator:
         normal = cross[t] / double_area[t, None]
         corners = positions[tri]
         rows, cols, vals = [], [], []
+        # (t_valid, corner, axis): the gradient of each corner's hat function, the blocks of
+        # ``matrix`` per triangle (what a Laplacian or divergence over a few triangles is
+        # assembled from without slicing the matrix).
+        self.hat_gradients = np.empty((len(t), 3, 3))
         for k in range(3):
             # Gradient of the hat function of corner k: n x (opposite edge) / (2 area).
             opposite = corners[:, (k + 2) % 3] - corners[:, (k + 1) % 3]
             grad = np.cross(normal, opposite) / double_area[t, None]
+            self.hat_gradients[:, k] = grad
             for axis in range(3):
                 rows.append(3 * np.arange(len(t)) + axis)
                 cols.append(tri[:, k])
                 vals.append(grad[:, axis])
+        self.corners = tri
         self.matrix = sp.csr_matrix(
             (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
             shape=(3 * len(t), len(positions)),
@@ -117,17 +134,41 @@ class GradientOperator:
         area = self.area if weights is None else self.area * weights
         return (self.matrix.T @ sp.diags(np.repeat(area, 3)) @ self.matrix).tocsr()
 
+    def laplacian_blocks(self, weights: np.ndarray, rows: np.ndarray) -> TriangleBlocks:
+        """The terms of :meth:`laplacian` of the valid triangles ``rows``, one 3x3 block per
+        triangle (``A w G_t^T G_t``), for a solve over a few of them."""
+        g = self.hat_gradients[rows]
+        area = (self.area * weights)[rows]
+        return TriangleBlocks(
+            area[:, None, None] * np.einsum("tka,tla->tkl", g, g), self.corners[rows]
+        )
+
     def divergence(
-        self, target_jacobians: np.ndarray, weights: np.ndarray | None = None
+        self,
+        target_jacobians: np.ndarray,
+        weights: np.ndarray | None = None,
+        rows: np.ndarray | None = None,
     ) -> np.ndarray:
         """Right side ``G^T A D`` for per-triangle target Jacobians ``J_t`` (t_valid, 3, 3).
 
-        Row ``k`` of ``J_t`` is the wanted gradient of coordinate ``k``, kept in the plane.
+        Row ``k`` of ``J_t`` is the wanted gradient of coordinate ``k``, kept in the plane;
+        ``weights`` and ``rows`` as for :meth:`laplacian`.
         """
         area = self.area if weights is None else self.area * weights
-        wanted = self.tangent_projector @ np.transpose(target_jacobians, (0, 2, 1))
-        wanted *= area[:, None, None]
-        return self.matrix.T @ wanted.reshape(-1, 3)
+        if rows is None:
+            wanted = self.tangent_projector @ np.transpose(target_jacobians, (0, 2, 1))
+            wanted *= area[:, None, None]
+            return self.matrix.T @ wanted.reshape(-1, 3)
+        wanted = self.tangent_projector[rows] @ np.transpose(target_jacobians[rows], (0, 2, 1))
+        wanted *= area[rows, None, None]
+        # Each corner gets its hat gradient against the wanted gradients: (t, corner, coord).
+        per_corner = np.einsum("tka,tac->tkc", self.hat_gradients[rows], wanted)
+        n = self.matrix.shape[1]
+        corners = self.corners[rows].ravel()
+        flat = per_corner.reshape(-1, 3)
+        return np.stack(
+            [np.bincount(corners, weights=flat[:, c], minlength=n) for c in range(3)], axis=1
+        )
 
 
 class DeformationGradientSolver:
@@ -142,8 +183,6 @@ class DeformationGradientSolver:
         Vertices held at given positions. Parts with none are held by a pull of 1e-8 of the
         mean stiffness towards ``guide`` in :meth:`solve`: it fixes their free translation
         without measurably moving anything else.
-    anchor_weight : (n,) float array, optional
-        Soft pins: extra pull of free vertices towards their fixed position.
     multigrid : list of sparse matrices, optional
         Solve with conjugate gradients preconditioned by a multigrid V-cycle over these
         (restricted) prolongations instead of factorising: cheaper for one or two solves on
@@ -155,7 +194,6 @@ class DeformationGradientSolver:
         operator: GradientOperator,
         target_rest: np.ndarray,
         fixed: np.ndarray,
-        anchor_weight: np.ndarray | None = None,
         multigrid: list | None = None,
     ) -> None:
         self.operator = operator
@@ -170,10 +208,6 @@ class DeformationGradientSolver:
         pull = np.full(len(self.free), 1e-8 * float(diag.mean()) if len(diag) else 0.0)
         pull[diag <= 0] = 1.0  # vertices on no usable triangle just go to the guide
         self.guide_pull = pull
-        self.anchor = None
-        if anchor_weight is not None:
-            self.anchor = np.asarray(anchor_weight, dtype=np.float64)[self.free]
-            pull = pull + self.anchor
         self.matrix = sp.csr_matrix(lap_ff + sp.diags(pull))
         if multigrid is None:
             self.factor = FactorizedSPD(self.matrix)
@@ -191,7 +225,7 @@ class DeformationGradientSolver:
     ) -> np.ndarray:
         """Positions whose triangle gradients best match ``jacobians`` (t, 3, 3).
 
-        ``fixed_positions`` (n, 3) gives the fixed vertices and soft-pin targets; ``guide``
+        ``fixed_positions`` (n, 3) gives the fixed vertices; ``guide``
         (n, 3) is what parts with nothing fixed are weakly pulled to (and, with multigrid, the
         starting state of the iteration, which stops at ``relative_tolerance``).
         """
@@ -200,8 +234,6 @@ class DeformationGradientSolver:
         if len(self.held):
             rhs -= self.coupling @ fixed_positions[self.held]
         rhs += self.guide_pull[:, None] * guide[self.free]
-        if self.anchor is not None:
-            rhs += self.anchor[:, None] * fixed_positions[self.free]
         out = np.array(fixed_positions, dtype=np.float64, copy=True)
         if self.factor is not None:
             out[self.free] = self.factor.solve(rhs)

@@ -32,8 +32,12 @@ class LevelReport:
 class TransferInfo:
     """Diagnostics of one solve; :meth:`as_dict` gives plain types (for JSON reports).
 
-    ``relative_residual`` is the net spring force at the result divided by the one at the
-    target reference (where the new rest lengths first act). ``inverted_triangles`` counts
+    ``relative_residual`` is the net force at the result divided by the one at the target
+    reference (where the new rest lengths first act); ``predicted_move`` is how far the
+    minimiser's last full step would still have moved a vertex, the stopping rule's measure,
+    against ``move_tolerance`` (``tolerance`` times the target's size). ``equilibrium_vertices``
+    are the vertices the springs solved (where the gradients are ambiguous, with a margin),
+    ``ambiguous_triangles`` the triangles that seeded that region. ``inverted_triangles`` counts
     triangles of the result whose normal points against the source deformed mesh's (carried
     onto the target by the source's local deformation, so a turned or reshaped target is
     judged fairly); ``source_inverted_triangles`` are those the source deformation itself
@@ -48,7 +52,10 @@ class TransferInfo:
     ratio: float
     converged: bool = True
     relative_residual: float = 0.0
-    tolerance: float = 0.0  # the relative residual this solve aimed for
+    tolerance: float = 0.0  # the predicted move this solve stopped at, a share of the size
+    move_tolerance: float = 0.0  # the same, as a length
+    predicted_move: float = 0.0
+    size: float = 0.0  # the target's size: the diagonal of its bounding box
     max_iterations: int = 0  # the cap on each stage's iterations this solve had
     energy: float = 0.0
     iterations: int = 0
@@ -65,6 +72,8 @@ class TransferInfo:
     repaired_inversions: int = 0
     source_inverted_triangles: int = 0
     free_vertices: int = 0
+    equilibrium_vertices: int = 0
+    ambiguous_triangles: int = 0
     static_vertices: int = 0
     pinned_vertices: int = 0
     soft_pinned_vertices: int = 0
@@ -76,24 +85,28 @@ class TransferInfo:
     degenerate_triangles: int = 0
     warnings: list[str] = field(default_factory=list)
 
+    @property
+    def remaining_move(self) -> float:
+        """How far the last step would still have moved a vertex, as a share of the target's
+        size: the stopping rule's measure, in the user's terms (0 when nothing was solved)."""
+        return self.predicted_move / self.size if self.size > 0 else 0.0
+
     def as_dict(self) -> dict:
-        return asdict(self)
+        return {**asdict(self), "remaining_move": self.remaining_move}
 
 
 def inverted_triangles(
     result: np.ndarray,
-    target_rest: np.ndarray,
     triangles: np.ndarray,
-    normal_maps: np.ndarray,
-    valid: np.ndarray,
+    expected_normals: np.ndarray,
+    countable: np.ndarray,
 ) -> np.ndarray:
-    """Mask of triangles whose normal in ``result`` opposes the expected one.
+    """Mask of ``triangles`` whose normal in ``result`` opposes the ``expected_normals`` (one
+    per triangle given), among those ``countable``.
 
-    The expected normal is the target's rest normal mapped by ``normal_maps[t]``, the cofactor
-    of the source's deformation gradient on that triangle (taken in the target's frame): for
-    the source itself this is exactly the source deformed mesh's normal direction.
+    The expected normal is the target's rest normal mapped by the cofactor of the source's
+    deformation gradient on that triangle (taken in the target's frame): for the source itself
+    this is exactly the source deformed mesh's normal direction.
     """
-    n_result = triangle_normals(result, triangles)
-    expected = np.einsum("tij,tj->ti", normal_maps, triangle_normals(target_rest, triangles))
-    dot = np.einsum("ij,ij->i", n_result, expected)
-    return valid & (dot <= 0)
+    dot = np.einsum("ij,ij->i", triangle_normals(result, triangles), expected_normals)
+    return countable & (dot <= 0)

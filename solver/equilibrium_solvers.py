@@ -6,9 +6,11 @@ guess (the quasi-Newton method of Liu, Bouaziz and Kavan 2017) is measured again
 ``docs/benchmarks.md``. Both:
 
 - never accept a step that raises the energy (backtracking Armijo line search),
-- stop when the gradient norm falls below ``gradient_tolerance`` (an absolute force; the caller
-  scales it by a reference force), after ``max_iterations``, after ``max_seconds``, or when the
-  line search can no longer lower the energy (``stalled``).
+- stop when no vertex is predicted to move further than ``move_tolerance`` (a length: the
+  largest vertex move of the full quasi-Newton or Newton step, which for the local quadratic
+  model is the distance still to go), when the gradient norm falls below
+  ``gradient_tolerance`` (an absolute force), after ``max_iterations``, after
+  ``max_seconds``, or when the line search can no longer lower the energy (``stalled``).
 """
 
 from __future__ import annotations
@@ -32,17 +34,20 @@ class SolveStats:
     """What one minimisation did.
 
     ``trace`` holds ``(seconds since start, gradient norm)`` after every iteration, which the
-    benchmark uses to read off the time to each tolerance.
+    benchmark uses to read off the time to each tolerance; ``moves`` the largest predicted
+    vertex move at each iteration's start (what the stopping rule compares).
     """
 
     method: str
     iterations: int = 0
     energy: float = float("nan")
     gradient_norm: float = float("nan")
+    predicted_move: float = float("inf")
     converged: bool = False
     stalled: bool = False
     seconds: float = 0.0
     trace: list[tuple[float, float]] = field(default_factory=list)
+    moves: list[float] = field(default_factory=list)
     # L-BFGS's curvature pairs at the end (s, t, 1 / s.t): a nearby solve can start with them.
     curvature: list[tuple[np.ndarray, np.ndarray, float]] = field(default_factory=list, repr=False)
     started: float = field(default_factory=time.perf_counter, repr=False)
@@ -51,14 +56,37 @@ class SolveStats:
         self.iterations = iteration
         self.trace.append((time.perf_counter() - self.started, gradient_norm))
 
-    def finish(self, energy: float, gradient_norm: float, tolerance: float) -> SolveStats:
+    def finish(
+        self, energy: float, gradient_norm: float, tolerance: float, move_tolerance: float
+    ) -> SolveStats:
         self.energy, self.gradient_norm = energy, gradient_norm
-        self.converged = gradient_norm <= tolerance
+        if gradient_norm <= tolerance and not np.isfinite(self.predicted_move):
+            self.predicted_move = 0.0  # stopped before any step: nothing left to move
+        self.converged = gradient_norm <= tolerance or self.predicted_move <= move_tolerance
         self.seconds = time.perf_counter() - self.started
         return self
 
+    def predict(self, step: np.ndarray) -> float:
+        """Note the largest vertex move of a full ``step`` (f, 3) and return it."""
+        self.predicted_move = _largest_move(step)
+        self.moves.append(self.predicted_move)
+        return self.predicted_move
+
+
+def _largest_move(step: np.ndarray) -> float:
+    return float(np.sqrt(np.einsum("ij,ij->i", step, step).max(initial=0.0)))
+
+
+# Up to this many numbers a dot product is BLAS's (a third of einsum's cost, on one thread at
+# this length: the regions the springs solve are this small); longer ones are einsum's, which
+# never spreads over the cores another solve is using, nor sums in an order that depends on
+# the machine's cores.
+BLAS_DOT_LENGTH = 8000
+
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    if a.size <= BLAS_DOT_LENGTH:
+        return float(np.vdot(a, b))
     return float(np.einsum("ij,ij->", a, b))
 
 
@@ -94,6 +122,7 @@ def newton_raphson(
     gradient_tolerance: float,
     max_iterations: int = 50,
     max_seconds: float = np.inf,
+    move_tolerance: float = 0.0,
 ) -> tuple[np.ndarray, SolveStats]:
     """Newton-Raphson with the projected (positive semidefinite) Hessian and a line search.
 
@@ -107,6 +136,8 @@ def newton_raphson(
         Starting free positions.
     gradient_tolerance : float
         Stop once ``|grad E| <= gradient_tolerance``.
+    move_tolerance : float
+        Stop once the Newton step moves no vertex further than this.
     """
     stats = SolveStats(method="newton-direct")
     y = np.array(y0, dtype=np.float64)
@@ -117,6 +148,8 @@ def newton_raphson(
         if gnorm <= gradient_tolerance or time.perf_counter() - stats.started > max_seconds:
             break
         p = _newton_direction(energy, y, g)
+        if stats.predict(p) <= move_tolerance:
+            break
         y_new, e_new, g_new = _line_search(energy, y, e, g, p)
         if y_new is None:
             stats.stalled = True
@@ -124,7 +157,7 @@ def newton_raphson(
         y, e, g = y_new, e_new, g_new
         gnorm = energy.gradient_norm(g)
         stats.record(it + 1, gnorm)
-    return y, stats.finish(e, gnorm, gradient_tolerance)
+    return y, stats.finish(e, gnorm, gradient_tolerance, move_tolerance)
 
 
 def _newton_direction(energy: SpringEnergy, y: np.ndarray, g: np.ndarray) -> np.ndarray:
@@ -145,6 +178,7 @@ def lbfgs(
     max_seconds: float = np.inf,
     memory: int = 8,
     curvature: Sequence[tuple[np.ndarray, np.ndarray, float]] = (),
+    move_tolerance: float = 0.0,
 ) -> tuple[np.ndarray, SolveStats]:
     """L-BFGS whose initial inverse Hessian is ``preconditioner`` (a prefactored Laplacian).
 
@@ -160,6 +194,8 @@ def lbfgs(
     curvature : sequence of (s, t, rho), optional
         Curvature pairs left by an earlier solve of a nearby energy (``stats.curvature``): the
         memory starts with them instead of empty.
+    move_tolerance : float
+        Stop once the full quasi-Newton step moves no vertex further than this.
     """
     stats = SolveStats(method="lbfgs")
     y = np.array(y0, dtype=np.float64)
@@ -185,6 +221,8 @@ def lbfgs(
         ):
             b = r_k * _dot(t_k, p)
             p = p + (a - b) * s_k
+        if stats.predict(p) <= move_tolerance:
+            break
         y_new, e_new, g_new = _line_search(energy, y, e, g, p)
         if y_new is not None and e - e_new <= 1e-15 * max(abs(e), 1e-300):
             flat_steps += 1  # energy no longer changes beyond round-off
@@ -211,4 +249,4 @@ def lbfgs(
         gnorm = energy.gradient_norm(g)
         stats.record(it + 1, gnorm)
     stats.curvature = list(zip(s_list, t_list, rho, strict=True))
-    return y, stats.finish(e, gnorm, gradient_tolerance)
+    return y, stats.finish(e, gnorm, gradient_tolerance, move_tolerance)

@@ -1,203 +1,164 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
-"""The inversion repair: re-solve with a stronger regulariser where the springs flipped triangles.
+"""The inversion repair: where the springs flipped triangles, the gradient transfer takes over.
 
 Distance springs cannot tell a triangle from its mirror image, so a solve can settle with
 small triangles folded over (the paper's inversion weakness); the deformation-gradient term
-can, and the guess it produced had those triangles upright. Around every triangle that the
-solve flipped but the guess did not (``BOOSTED_RINGS`` rings of vertices), the term's weight
-is raised ``INVERSION_REPAIR_BOOST`` times and the solve resumed from the current answer. The
-repair is kept only if fewer triangles are inverted in all.
+can, and the gradient transfer the solve started from had those triangles upright. Around
+every triangle the springs flipped but the gradient transfer did not (``BOOSTED_RINGS`` rings
+of vertices), the gradient term's weight is first raised to the trusted weight of
+:mod:`solver.gradient_ambiguity` and the solve resumed from its answer over a patch of
+``PATCH_RINGS`` rings more, the rest of the region held where the solve left it. Where that
+still leaves triangles flipped that the gradient transfer kept upright and whose gradients
+are not ambiguous (there the gradient transfer is trusted, so it is right to keep it), the
+vertices around them are held where the gradient transfer put them and the patch solved
+again. Each attempt is kept only if fewer triangles are inverted in all.
 
-It is tried on a patch first (``REPAIR_PATCH_RINGS`` rings around the boosted region, all else
-held): if the patch does not come out with fewer inverted triangles, the repair is dropped
-there; otherwise the whole mesh is re-solved from the patch's answer, to the tolerance.
-
-A repair that helped is remembered for its held vertices and deformed source, so that the
-shape's next solves (another ratio) start boosted; one that did not is not tried again on the
-same shape and the same flipped triangles.
+Nothing is remembered between solves: the same shape and options give the same answer
+whatever was solved before.
 """
 
 from __future__ import annotations
 
-import hashlib
-from collections.abc import Callable
-from dataclasses import dataclass
-
 import numpy as np
 
 from .diagnostics import TransferInfo
-from .fixed_sets import FixedSet, spring_preconditioner
-from .lru_cache import LRUCache
+from .equilibrium_problems import Problems
+from .gradient_ambiguity import TRUSTED_WEIGHT, EquilibriumRegion
+from .mesh_topology import any_corner
 from .prepared_shapes import PreparedShape
 from .solve_stages import keep_stage_answer, minimize_stage
-from .spring_energy import FreeLayout
 from .target_setup import TargetSetup
 
-INVERSION_REPAIR_BOOST = 30.0
 BOOSTED_RINGS = 2
-# The repair is first tried on a patch this many rings wider than its boosted region (the
-# rest held where it is): a repair that will not help is then known at a fraction of a whole
-# re-solve's cost (docs/benchmarks.md, "Inversion repair").
-REPAIR_PATCH_RINGS = 6
+# The repair solves this many rings around its boosted vertices, the rest of the region held
+# where the solve left it: the flips are local, and so is what mends them.
+PATCH_RINGS = 4
 
 
-@dataclass
-class Repair:
-    """A remembered inversion repair: boosted regulariser weights and what they need."""
+def repair_inversions(
+    setup: TargetSetup,
+    problems: Problems,
+    region: EquilibriumRegion,
+    shape: PreparedShape,
+    guess: np.ndarray,
+    positions: np.ndarray,
+    guess_inverted: np.ndarray,
+    info: TransferInfo,
+    whole: bool,
+    move_tolerance: float,
+) -> np.ndarray:
+    """The repaired answer, or ``positions`` itself when there is nothing to repair or the
+    repair did not help (``info`` says which, and gets the stages it ran).
 
-    weights: np.ndarray  # per usable triangle
-    layout: FreeLayout
-    preconditioner: Callable[[np.ndarray], np.ndarray]
-
-
-class InversionRepair:
-    """The repair of one :class:`~solver.Transfer`, with what it remembers.
-
-    It asks of the pair's :class:`~solver.target_setup.TargetSetup` what every stage does (the
-    energy, the inverted-triangle test, the placing of floating parts), and runs its stages
-    with :mod:`solver.solve_stages`.
-
-    ``size`` repairs that helped are kept (by held vertices and deformed source), and as many
-    attempts that did not (by those and the flipped triangles).
+    ``region`` is the one the solve ran over (``whole`` over every spring), ``guess`` the
+    gradient transfer it started from and whose positions the vertices outside it keep,
+    ``guess_inverted`` its inverted triangles.
     """
-
-    def __init__(self, size: int) -> None:
-        self.helped: LRUCache[bytes, Repair] = LRUCache(size)
-        self.failed: LRUCache[bytes, bool] = LRUCache(size)
-
-    def remembered(self, fixed_set: FixedSet, shape: PreparedShape) -> Repair | None:
-        """The repair that helped this shape on these held vertices before, if any."""
-        return self.helped.peek(fixed_set.key + shape.digest)
-
-    def forget(self) -> None:
-        self.helped.clear()
-        self.failed.clear()
-
-    def run(
-        self,
-        setup: TargetSetup,
-        fixed_set: FixedSet,
-        shape: PreparedShape,
-        guess: np.ndarray,
-        positions: np.ndarray,
-        info: TransferInfo,
-    ) -> np.ndarray:
-        """The repaired answer, or ``positions`` itself when there is nothing to repair or
-        the repair did not help (``info`` says which, and gets the stages it ran)."""
-        inverted_now = setup.inverted(positions, shape)
-        flipped = inverted_now & ~setup.inverted(guess, shape)
-        if not flipped.any() or setup.options.regularization <= 0:
-            return positions
-        key = fixed_set.key + shape.digest
-        remembered = self.helped.peek(key)
-        op = setup.gradient
-        triangles = setup.triangles
-        if remembered is not None:
-            # Flips the remembered boost already covers are what the repair could do there.
-            covered = np.zeros(len(triangles), dtype=bool)
-            covered[op.triangle_index[remembered.weights > 1.0]] = True
-            flipped &= ~covered
-            if not flipped.any():
-                return positions
-        # The same flips on the same shape (a slider drag) were not helped by the repair
-        # before: it would be discarded again, at the cost of every move (docs/extension.md).
-        attempt = key + hashlib.blake2b(np.packbits(flipped).tobytes(), digest_size=16).digest()
-        if attempt in self.failed:
-            info.warnings.append(
-                "the inversion repair was not retried: it did not help these triangles before"
-            )
-            return positions
-        region = np.zeros(setup.n_vertices, dtype=bool)
-        region[triangles[flipped].ravel()] = True
-        region = setup.mesh.grow(region, BOOSTED_RINGS)
-        boosted = region[triangles[op.triangle_index]].any(axis=1)
-        if remembered is not None:
-            boosted |= remembered.weights > 1.0
-        weights = np.where(boosted, INVERSION_REPAIR_BOOST, 1.0)
-        quadratic = op.laplacian(weights)
-        layout = FreeLayout(
-            setup.springs.pairs,
-            fixed_set.free,
-            setup.target_rest,
-            anchor_weight=fixed_set.anchor,
-            quadratic=quadratic,
-        )
-        free_index = layout.free_index
-        energy = setup.energy(layout, shape, positions[free_index], weights)
-        _, g_ref = energy.energy_gradient(setup.target_rest[free_index])
-        reference = energy.gradient_norm(g_ref)
-        # Kept only if fewer triangles stay flipped in all: new flips gone but others made
-        # elsewhere would be no repair (on ICT jawOpen that once made the worst error worse).
-        before = int(np.count_nonzero(inverted_now))
-        start = self._patch_trial(
-            setup, fixed_set, shape, positions, region, quadratic, weights, reference, info
-        )
-        trial = setup.place_floating(start, guess, fixed_set.floating_parts)
-        if setup.count_inverted(trial, shape) >= before:
-            return self._drop(info, attempt, positions)
-        # Refactorised with the boost: the fixed set's own preconditioner needs more iterations
-        # here than a factorisation costs (docs/benchmarks.md, "Inversion repair").
-        preconditioner = spring_preconditioner(
-            layout, setup.preconditioner_weights, setup.regularization_weight, fixed_set.grids
-        )
-        repaired = np.array(positions, copy=True)
-        repaired[free_index], stats = minimize_stage(
-            energy, start[free_index], preconditioner, reference, info, "repair", setup.options
-        )
-        repaired = setup.place_floating(repaired, guess, fixed_set.floating_parts)
-        after = setup.count_inverted(repaired, shape)
-        if after >= before:
-            return self._drop(info, attempt, positions)
-        keep_stage_answer(info, stats, reference, "repair")
-        info.repaired_inversions = before - after
-        self.helped.put(key, Repair(weights, layout, preconditioner))
-        return repaired
-
-    @staticmethod
-    def _patch_trial(
-        setup: TargetSetup,
-        fixed_set: FixedSet,
-        shape: PreparedShape,
-        positions: np.ndarray,
-        region: np.ndarray,
-        quadratic,
-        weights: np.ndarray,
-        reference: float,
-        info: TransferInfo,
-    ) -> np.ndarray:
-        """``positions`` with the patch around the boosted ``region`` re-solved (stage
-        "repair (patch)"), everything else held where the solve left it."""
-        patch = setup.mesh.grow(region, REPAIR_PATCH_RINGS) & fixed_set.free
-        # Held vertices stay where the solve left them; soft pins still pull to the target.
-        held_at = np.where(patch[:, None], setup.target_rest, positions)
-        patch_layout = FreeLayout(
-            setup.springs.pairs,
-            patch,
-            held_at,
-            anchor_weight=fixed_set.anchor,
-            quadratic=quadratic,
-        )
-        start = np.array(positions, copy=True)
-        if patch_layout.n_free:
-            patch_index = patch_layout.free_index
-            start[patch_index], _ = minimize_stage(
-                setup.energy(patch_layout, shape, positions[patch_index], weights),
-                positions[patch_index],
-                spring_preconditioner(
-                    patch_layout,
-                    setup.preconditioner_weights,
-                    setup.regularization_weight,
-                    None,
-                ),
-                reference,
-                info,
-                "repair (patch)",
-                setup.options,
-            )
-        return start
-
-    def _drop(self, info: TransferInfo, attempt: bytes, positions: np.ndarray) -> np.ndarray:
-        """Keep the unrepaired answer, say so, and do not try this repair again."""
-        info.warnings.append("the inversion repair did not help and was discarded")
-        self.failed.put(attempt, True)
+    upright_in_guess = ~guess_inverted
+    rows = region_rows(setup, region)
+    inverted_now = inverted_in(setup, positions, shape, guess_inverted, rows)
+    flipped = inverted_now & upright_in_guess
+    if not flipped.any() or region.n_free == 0:
         return positions
+    before = int(np.count_nonzero(inverted_now))
+    best, best_count, kept = positions, before, None
+    op = setup.gradient
+    # Per triangle, whether its gradient is trusted: its weight is mostly the trusted one.
+    trusted = np.ones(len(setup.triangles), dtype=bool)
+    trusted[op.triangle_index] = region.weights >= 0.5 * TRUSTED_WEIGHT
+    for attempt in ("repair", "repair (held)"):
+        if attempt == "repair (held)":
+            flipped &= trusted
+            if not flipped.any():
+                break
+        near = np.zeros(setup.n_vertices, dtype=bool)
+        near[setup.triangles[flipped].ravel()] = True
+        near = setup.mesh.grow(near, BOOSTED_RINGS)
+        patch = setup.mesh.grow(near, PATCH_RINGS) & region.free
+        held_at_guess = np.zeros(setup.n_vertices, dtype=bool)
+        if attempt == "repair":
+            boosted = any_corner(near, setup.triangles[op.triangle_index])
+            weights = np.where(boosted, np.maximum(region.weights, TRUSTED_WEIGHT), region.weights)
+            attempt_region = EquilibriumRegion(patch, weights, region.seeds)
+        else:
+            held_at_guess = near
+            attempt_region = EquilibriumRegion(patch & ~near, region.weights, region.seeds)
+        if attempt_region.n_free == 0:
+            break
+        fixed = np.where(held_at_guess[:, None], guess, best)
+        answer, stats, reference = _resolve(
+            setup,
+            problems,
+            attempt_region,
+            shape,
+            guess,
+            fixed,
+            info,
+            attempt,
+            whole,
+            move_tolerance,
+        )
+        inverted = inverted_in(setup, answer, shape, guess_inverted, rows)
+        count = int(np.count_nonzero(inverted))
+        if count < best_count:
+            best, best_count, kept = answer, count, (stats, reference, attempt)
+            flipped = inverted & upright_in_guess
+        if not flipped.any():
+            break
+    if kept is None:
+        info.warnings.append("the inversion repair did not help and was discarded")
+        return positions
+    keep_stage_answer(info, *kept)
+    info.repaired_inversions = before - best_count
+    return best
+
+
+def region_rows(setup: TargetSetup, region: EquilibriumRegion) -> np.ndarray:
+    """The triangles with a corner among ``region``'s free vertices: the only ones a solve
+    over it can turn."""
+    return np.flatnonzero(any_corner(region.free, setup.triangles))
+
+
+def inverted_in(
+    setup: TargetSetup,
+    positions: np.ndarray,
+    shape: PreparedShape,
+    guess_inverted: np.ndarray,
+    rows: np.ndarray,
+) -> np.ndarray:
+    """The inverted triangles of ``positions``, which differ from the gradient transfer's
+    (``guess_inverted``) only on ``rows``."""
+    inverted = np.array(guess_inverted, copy=True)
+    inverted[rows] = setup.inverted(positions, shape, rows)
+    return inverted
+
+
+def _resolve(
+    setup: TargetSetup,
+    problems: Problems,
+    region: EquilibriumRegion,
+    shape: PreparedShape,
+    guess: np.ndarray,
+    start: np.ndarray,
+    info: TransferInfo,
+    stage: str,
+    whole: bool,
+    move_tolerance: float,
+):
+    """``region``'s equilibrium from ``start``, its other vertices held where ``start`` has
+    them; parts it frees whole are placed onto the gradient transfer ``guess``."""
+    problem = problems.problem(setup, region, shape, start, whole)
+    free_index = problem.free_index
+    energy, reference = problem.energy, problem.reference
+    answer = np.array(start, copy=True)
+    answer[free_index], stats = minimize_stage(
+        energy,
+        start[free_index],
+        problem.preconditioner,
+        reference,
+        info,
+        stage,
+        setup.options,
+        move_tolerance,
+    )
+    return setup.place_floating(answer, guess, region.free), stats, reference

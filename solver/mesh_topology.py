@@ -160,6 +160,23 @@ class PolygonMesh:
         return (self.n_vertices, self.n_polygons, hash(self.indices.tobytes()))
 
 
+def any_corner(mask: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """(c,) whether some corner of each cell (a row of vertex indices: a triangle, a spring)
+    is in ``mask``; ``mask[cells].any(axis=1)`` at a fraction of its cost."""
+    hit = mask[cells[:, 0]].copy()
+    for k in range(1, cells.shape[1]):
+        hit |= mask[cells[:, k]]
+    return hit
+
+
+def all_corners(mask: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """(c,) whether every corner of each cell is in ``mask``."""
+    hit = mask[cells[:, 0]].copy()
+    for k in range(1, cells.shape[1]):
+        hit &= mask[cells[:, k]]
+    return hit
+
+
 def unique_pairs(
     low: np.ndarray, high: np.ndarray, n_vertices: int
 ) -> tuple[np.ndarray, np.ndarray]:

@@ -52,7 +52,10 @@ class PreparedShape:
 
     ratio: float
     jacobians: np.ndarray  # (t, 3, 3) source gradients ** ratio, in the target's frames
-    normal_maps: np.ndarray  # (t, 3, 3) their cofactors: where each target normal should go
+    # (t, 3): where each target triangle's normal should point (its rest normal through the
+    # cofactor of its gradient), and which triangles the inverted-triangle test counts
+    expected_normals: np.ndarray
+    countable: np.ndarray
     source_flipped: np.ndarray
     guide: np.ndarray  # target + ratio * (turned) source offsets
     static: np.ndarray

@@ -28,6 +28,7 @@ def minimize_stage(
     info: TransferInfo,
     stage: str,
     options: TransferOptions,
+    move_tolerance: float,
     curvature: Sequence[tuple[np.ndarray, np.ndarray, float]] = (),
 ) -> tuple[np.ndarray, SolveStats]:
     """Run the minimiser ``options`` choose from ``start`` and report the stage in ``info``.
@@ -41,8 +42,7 @@ def minimize_stage(
     preconditioner : callable or None
         L-BFGS's first Hessian guess (unused by Newton-Raphson).
     reference : float
-        The net force at the target rest: the stage stops at ``info.tolerance`` times it, and
-        its residuals are reported relative to it.
+        The net force at the target rest: the stage's residuals are reported relative to it.
     info : TransferInfo
         Gets the stage's iterations and its :class:`~solver.diagnostics.LevelReport`; its
         ``tolerance`` and ``max_iterations`` are this solve's.
@@ -50,6 +50,9 @@ def minimize_stage(
         The stage's name in the report ("solve", "repair (patch)", ...).
     options : TransferOptions
         Which minimiser (``solver``) and its time cap (``max_seconds``).
+    move_tolerance : float
+        The stopping rule: the stage stops once no vertex is predicted to move further (a
+        length, ``info.tolerance`` times the target's size).
     curvature : sequence of L-BFGS curvature pairs
         A nearby solve's last pairs, to start L-BFGS's memory with.
 
@@ -59,10 +62,12 @@ def minimize_stage(
         The answer and the minimiser's statistics (L-BFGS's final curvature pairs among
         them); :func:`keep_stage_answer` makes them the result's once the answer is kept.
     """
-    tolerance = info.tolerance * reference
+    # A force this small is round-off: nothing is left to move.
+    tolerance = 1e-13 * reference
     caps = dict(
         max_iterations=info.max_iterations,
         max_seconds=options.max_seconds,
+        move_tolerance=move_tolerance,
     )
     if options.solver == "newton":
         y, stats = newton_raphson(energy, start, tolerance, **caps)
@@ -90,10 +95,11 @@ def keep_stage_answer(info: TransferInfo, stats: SolveStats, reference: float, s
     with a warning when its stage stopped short of the tolerance."""
     info.energy = stats.energy
     info.relative_residual = stats.gradient_norm / reference
+    info.predicted_move = stats.predicted_move
     info.converged = stats.converged
     if not stats.converged:
         info.warnings.append(
-            f"the {stage} stopped at relative residual {info.relative_residual:.2e} "
-            f"(tolerance {info.tolerance:.0e}) after {stats.iterations} iterations"
+            f"the {stage} stopped with a vertex still to move {stats.predicted_move:.2e} "
+            f"(tolerance {info.move_tolerance:.2e}) after {stats.iterations} iterations"
             + (" (line search stalled)" if stats.stalled else "")
         )

@@ -7,13 +7,13 @@ unknowns ``y``, shape ``(f, 3)``) and fixed ones whose positions are constants. 
 only on that split (incidence matrices, the fixed ends) lives in :class:`FreeLayout`, built once
 per set of fixed vertices; a :class:`SpringEnergy` adds one shape's rest lengths to it.
 
-Two optional terms join the springs:
-
-- soft pins ``1/2 w_i |x_i - a_i|^2`` (weighted pinned vertices), and
-- a quadratic ``1/2 tr(x^T Q x) - tr(c^T x)``: the deformation-gradient regulariser.
+An optional term joins the springs: a quadratic ``1/2 tr(x^T Q x) - tr(c^T x)``, the
+deformation-gradient regulariser.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
@@ -28,6 +28,16 @@ def _weighted_square_sum(weights: np.ndarray, values: np.ndarray) -> float:
     return float(np.einsum("i,i,i->", weights, values, values))
 
 
+@dataclass(frozen=True)
+class TriangleBlocks:
+    """A quadratic term ``1/2 tr(x^T Q x)`` given as one symmetric 3x3 block per triangle
+    (``blocks[t, k, l]`` couples corners ``corners[t, k]`` and ``corners[t, l]``): a weighted
+    cotangent Laplacian over some triangles, assembled only where a solve's unknowns are."""
+
+    blocks: np.ndarray  # (r, 3, 3)
+    corners: np.ndarray  # (r, 3) vertex indices
+
+
 class FreeLayout:
     """Springs seen from a set of free vertices.
 
@@ -39,9 +49,7 @@ class FreeLayout:
         Which vertices are unknowns.
     fixed_positions : (n, 3) float array
         Positions of the fixed vertices (rows of free vertices are ignored).
-    anchor_weight : (n,) float array, optional
-        Soft-pin strength of free vertices (0 for none), pulling them to ``fixed_positions``.
-    quadratic : (n, n) sparse matrix, optional
+    quadratic : TriangleBlocks, optional
         ``Q`` of the quadratic term, over all vertices.
     """
 
@@ -50,16 +58,15 @@ class FreeLayout:
         pairs: np.ndarray,
         free: np.ndarray,
         fixed_positions: np.ndarray,
-        anchor_weight: np.ndarray | None = None,
-        quadratic: sp.spmatrix | None = None,
+        quadratic: TriangleBlocks | None = None,
     ) -> None:
         free = np.asarray(free, dtype=bool)
         n = len(free)
         self.free = free
         self.free_index = np.flatnonzero(free)
-        self.fixed_index = np.flatnonzero(~free)
         column = np.full(n, -1, dtype=np.int64)
         column[self.free_index] = np.arange(len(self.free_index))
+        self.column = column
         a, b = pairs[:, 0], pairs[:, 1]
         self.spring_index = np.flatnonzero(free[a] | free[b])  # others are constant
         a, b = a[self.spring_index], b[self.spring_index]
@@ -81,37 +88,76 @@ class FreeLayout:
         )
         self.end_columns = (column[a], column[b])
         self.n_free = nf
-        if anchor_weight is not None and np.any(anchor_weight[self.free_index] > 0):
-            self.anchor_weight = np.asarray(anchor_weight, dtype=np.float64)[self.free_index]
-            self.anchor_target = fixed[self.free_index]
-        else:
-            self.anchor_weight = None
-            self.anchor_target = None
-        if quadratic is not None:
-            q = sp.csr_matrix(quadratic)
-            rows_q = q[self.free_index]
-            self.quad = rows_q[:, self.free_index].tocsr()
-            # Fixed vertices enter the free rows of Q x as a constant.
-            self.quad_fixed = rows_q[:, self.fixed_index] @ fixed[self.fixed_index]
-        else:
+        self._set_quadratic(quadratic)
+
+    def _set_quadratic(self, quadratic: TriangleBlocks | None) -> None:
+        """The free block ``Q_ff`` of the quadratic and ``Q_fx x_fixed``, the constant the
+        fixed vertices add to the free rows of ``Q x``."""
+        if quadratic is None:
             self.quad = None
             self.quad_fixed = None
+            return
+        column = self.column
+        cols = column[quadratic.corners]  # (r, 3), -1 for fixed corners
+        k_cols = np.repeat(cols, 3, axis=1).ravel()
+        l_cols = np.tile(cols, (1, 3)).ravel()
+        values = quadratic.blocks.ravel()
+        both = (k_cols >= 0) & (l_cols >= 0)
+        nf = self.n_free
+        self.quad = sp.csr_matrix((values[both], (k_cols[both], l_cols[both])), shape=(nf, nf))
+        to_fixed = (k_cols >= 0) & (l_cols < 0)
+        l_vertices = np.tile(quadratic.corners, (1, 3)).ravel()[to_fixed]
+        contribution = values[to_fixed, None] * self.fixed_positions[l_vertices]
+        self.quad_fixed = np.stack(
+            [
+                np.bincount(k_cols[to_fixed], weights=contribution[:, c], minlength=nf)
+                for c in range(3)
+            ],
+            axis=1,
+        )
+
+    def with_quadratic(self, quadratic: TriangleBlocks | None) -> FreeLayout:
+        """This layout (the same springs, free vertices and fixed positions) with another
+        quadratic term: what a re-weighted gradient term needs, without rebuilding the rest."""
+        other = object.__new__(FreeLayout)
+        other.__dict__.update(self.__dict__)
+        other._set_quadratic(quadratic)
+        return other
 
     def laplacian(self, weights: np.ndarray, quad_weight: float = 0.0) -> sp.csc_matrix:
-        """(f, f) ``D^T diag(w) D`` (+ soft pins + ``quad_weight * Q``) over kept springs.
+        """(f, f) ``D^T diag(w) D`` (+ ``quad_weight * Q``) over kept springs.
 
         ``weights`` are per kept spring; zero weights are left out of the pattern entirely, so
         they add no fill-in when the matrix is factorised.
         """
         w = np.asarray(weights, dtype=np.float64)
-        used = np.flatnonzero(w != 0)
-        inc = self.incidence[used]
-        lap = inc.T @ sp.diags(w[used]) @ inc
-        if self.anchor_weight is not None:
-            lap = lap + sp.diags(self.anchor_weight)
+        used = w != 0
+        ca, cb = self.end_columns[0][used], self.end_columns[1][used]
+        w = w[used]
+        rows, cols, vals = [ca, cb], [ca, cb], [w, w]
+        both = (ca >= 0) & (cb >= 0)
+        rows += [ca[both], cb[both]]
+        cols += [cb[both], ca[both]]
+        vals += [-w[both], -w[both]]
+        rows, cols, vals = (np.concatenate(x) for x in (rows, cols, vals))
+        keep = rows >= 0
+        nf = self.n_free
+        lap = sp.csr_matrix((vals[keep], (rows[keep], cols[keep])), shape=(nf, nf))
         if self.quad is not None and quad_weight:
             lap = lap + quad_weight * self.quad
         return sp.csc_matrix(lap)
+
+
+@dataclass(frozen=True)
+class _Evaluation:
+    """The energy at one point, and what its gradient there needs."""
+
+    y: np.ndarray
+    vectors: np.ndarray  # (s, 3) spring vectors
+    length: np.ndarray
+    stretch: np.ndarray  # length - rest
+    energy: float
+    quad_force: np.ndarray | None  # the quadratic term's gradient
 
 
 class SpringEnergy:
@@ -141,7 +187,7 @@ class SpringEnergy:
         self.rest = np.asarray(rest, dtype=np.float64)[layout.spring_index]
         self.stiffness = np.asarray(stiffness, dtype=np.float64)[layout.spring_index]
         self.quad_weight = float(quad_weight) if layout.quad is not None else 0.0
-        self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._last: _Evaluation | None = None
         if self.quad_weight:
             lin = np.zeros((layout.n_free, 3))
             if quad_linear is not None:
@@ -167,52 +213,38 @@ class SpringEnergy:
         """(s, 3) vectors ``x_i - x_j`` of every kept spring."""
         return self.layout.incidence @ y + self.layout.offset
 
-    def _extra(self, y: np.ndarray, with_gradient: bool):
-        lay = self.layout
-        e = 0.0
-        g = None
-        if lay.anchor_weight is not None:
-            diff = y - lay.anchor_target
-            e += 0.5 * float(np.einsum("i,ij,ij->", lay.anchor_weight, diff, diff))
-            if with_gradient:
-                g = lay.anchor_weight[:, None] * diff
-        if self.quad_weight:
-            dy = y - self.center
-            qdy = self.quad_weight * (lay.quad @ dy)
-            e += float(np.einsum("ij,ij->", dy, 0.5 * qdy + self.center_force))
-            if with_gradient:
-                term = qdy + self.center_force
-                g = term if g is None else g + term
-        return e, g
-
-    def _vectors_lengths(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        # The line search asks for the energy at a trial point, then for the gradient at the
-        # same array once it is accepted: the spring vectors are kept for that second call.
-        # A copy, compared by value, so an array changed in place is not mistaken for it.
+    def _evaluate(self, y: np.ndarray) -> _Evaluation:
+        """What the energy and its gradient at ``y`` share. The line search asks for the energy
+        at a trial point, then for the gradient at the same array once it is accepted, so the
+        last evaluation is kept: a copy, compared by value, so that an array changed in place
+        is not mistaken for it."""
         last = self._last
-        if last is not None and last[0].shape == y.shape and np.array_equal(last[0], y):
-            return last[1], last[2]
+        if last is not None and last.y.shape == y.shape and np.array_equal(last.y, y):
+            return last
         d = self.spring_vectors(y)
         length = np.sqrt(np.einsum("ij,ij->i", d, d))
-        self._last = (np.array(y, dtype=np.float64), d, length)
-        return d, length
+        stretch = length - self.rest
+        e = 0.5 * _weighted_square_sum(self.stiffness, stretch)
+        quad_force = None
+        if self.quad_weight:
+            dy = y - self.center
+            qdy = self.quad_weight * (self.layout.quad @ dy)
+            e += float(np.einsum("ij,ij->", dy, 0.5 * qdy + self.center_force))
+            quad_force = qdy + self.center_force
+        self._last = _Evaluation(np.array(y, dtype=np.float64), d, length, stretch, e, quad_force)
+        return self._last
 
     def energy(self, y: np.ndarray) -> float:
-        _, length = self._vectors_lengths(y)
-        e = 0.5 * _weighted_square_sum(self.stiffness, length - self.rest)
-        return e + self._extra(y, False)[0]
+        return self._evaluate(y).energy
 
     def energy_gradient(self, y: np.ndarray) -> tuple[float, np.ndarray]:
         """Energy and its (f, 3) gradient (minus the net force on each free vertex)."""
-        d, length = self._vectors_lengths(y)
-        stretch = length - self.rest
-        e = 0.5 * _weighted_square_sum(self.stiffness, stretch)
-        scale = self.stiffness * stretch / np.maximum(length, _TINY)
-        g = self.layout.incidence_t @ (scale[:, None] * d)
-        e_extra, g_extra = self._extra(y, True)
-        if g_extra is not None:
-            g += g_extra
-        return e + e_extra, g
+        at = self._evaluate(y)
+        scale = self.stiffness * at.stretch / np.maximum(at.length, _TINY)
+        g = self.layout.incidence_t @ (scale[:, None] * at.vectors)
+        if at.quad_force is not None:
+            g += at.quad_force
+        return at.energy, g
 
     def _hessian_terms(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Unit directions and the along/across coefficients of each spring's 3x3 block.
@@ -247,8 +279,6 @@ class SpringEnergy:
         h = sp.csc_matrix(
             (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(size, size)
         )
-        if self.layout.anchor_weight is not None:
-            h = h + sp.diags(np.repeat(self.layout.anchor_weight, 3))
         if self.quad_weight:
             h = h + self.quad_weight * sp.kron(self.layout.quad, sp.identity(3))
         return sp.csc_matrix(h)

@@ -35,10 +35,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from .mesh_geometry import triangle_normals
 from .mesh_topology import PolygonMesh
-from .ray_casting import first_hits, triangle_index
+from .ray_casting import TriangleGrid, TriangleTree, first_hits, triangle_index
 
 EDGE, SHEAR, BEND, INTERNAL = 0, 1, 2, 3
 KIND_NAMES = ("edge", "shear", "bend", "internal")
@@ -75,8 +76,9 @@ def merge_springs(groups: list[tuple[np.ndarray, int]]) -> SpringNetwork:
     """Merge ``(pairs, kind)`` groups; a duplicate pair keeps the smallest kind."""
     pairs = np.concatenate([np.asarray(p, dtype=np.int64).reshape(-1, 2) for p, _ in groups])
     kinds = np.concatenate([np.full(len(p), k, dtype=np.int8) for p, k in groups])
-    pairs = np.sort(pairs, axis=1)
-    ok = pairs[:, 0] != pairs[:, 1]
+    low, high = np.minimum(pairs[:, 0], pairs[:, 1]), np.maximum(pairs[:, 0], pairs[:, 1])
+    pairs = np.stack([low, high], axis=1)
+    ok = low != high
     pairs, kinds = pairs[ok], kinds[ok]
     n = int(pairs.max()) + 1 if len(pairs) else 1
     # One int64 key per pair, with the kind in the lowest digits: sorting keys puts each
@@ -251,11 +253,15 @@ def _cast_struts(
     limit: float,
     cos_limit: float,
     walls: np.ndarray | None = None,
+    index: TriangleGrid | TriangleTree | None = None,
+    rays_from: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact struts by ray casting over ``(positions[vertex_ids], tris)``: pairs, lengths.
 
     The rays leave along the vertex normals of ``tris``; they are cast against ``walls``, other
-    triangles of the same surface (``tris`` themselves by default).
+    triangles of the same surface (``tris`` themselves by default), through ``index`` when one
+    is given (:func:`~solver.ray_casting.triangle_index` of those walls). ``rays_from`` (rows
+    of ``vertex_ids``) limits the rays to those vertices; every used vertex casts by default.
     """
     _, part_of = mesh.components
     pts = positions[vertex_ids]
@@ -265,10 +271,17 @@ def _cast_struts(
     face = triangle_normals(pts, tris)
     used = np.zeros(len(pts), dtype=bool)
     used[tris.ravel()] = True
-    rays = np.flatnonzero(used & (np.linalg.norm(inward, axis=1) > 0))
+    casting = used & (np.linalg.norm(inward, axis=1) > 0)
+    if rays_from is not None:
+        chosen = np.zeros(len(pts), dtype=bool)
+        chosen[rays_from] = True
+        casting &= chosen
+    rays = np.flatnonzero(casting)
     if len(rays) == 0 or limit <= 0:
         return np.zeros((0, 2), dtype=np.int64), np.zeros(0)
-    hits = first_hits(triangle_index(pts, tris), pts[rays], inward[rays], limit, ignore_vertex=rays)
+    if index is None:
+        index = triangle_index(pts, tris)
+    hits = first_hits(index, pts[rays], inward[rays], limit, ignore_vertex=rays)
     ok = hits.triangle >= 0
     rays, tri, dist = rays[ok], hits.triangle[ok], hits.distance[ok]
     unit_face = face[tri] / np.maximum(np.linalg.norm(face[tri], axis=1), 1e-300)[:, None]
@@ -333,3 +346,124 @@ def build_springs(
         struts = internal_pairs(mesh, positions, internal_max_length, cast_on=internal_cast_on)
         groups.append((struts, INTERNAL))
     return merge_springs(groups)
+
+
+class TargetSprings:
+    """The springs of one target, built as the solves need them.
+
+    The surface springs (edges, shear, bending) of the whole mesh are found once; struts are
+    cast from the vertices a solve frees, one ray per vertex on the fine mesh, and remembered
+    per vertex, so that an equilibrium over part of the mesh pays only for its own rays.
+    :meth:`whole` is the network of every vertex as :func:`build_springs` makes it (struts
+    cast on ``cast_on``, a coarse level, on large meshes).
+
+    Parameters
+    ----------
+    mesh : PolygonMesh
+    positions : (n, 3) float array
+        The target reference, where struts are cast.
+    bending, internal : bool
+        Which kinds the networks hold.
+    cast_on : (vertices, triangles), optional
+        The coarse level :meth:`whole` casts its struts on.
+    """
+
+    def __init__(
+        self,
+        mesh: PolygonMesh,
+        positions: np.ndarray,
+        bending: bool = True,
+        internal: bool = True,
+        cast_on: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> None:
+        self.mesh = mesh
+        self.positions = np.asarray(positions, dtype=np.float64)
+        self.bending = bending
+        self.internal = internal
+        self.cast_on = cast_on
+        self._surface: SpringNetwork | None = None
+        self._by_vertex: sp.csr_matrix | None = None  # vertex -> its surface springs
+        self._whole: SpringNetwork | None = None
+        self._walls: np.ndarray | None = None
+        self._index: TriangleGrid | TriangleTree | None = None
+        # Per vertex: its strut's other end, -1 for none, -2 while not cast yet.
+        self._partner = np.full(mesh.n_vertices, -2, dtype=np.int64)
+
+    @property
+    def surface(self) -> SpringNetwork:
+        """Edge, shear and (if ``bending``) bending springs of the whole mesh."""
+        if self._surface is None:
+            groups = [(self.mesh.edges, EDGE), (shear_pairs(self.mesh), SHEAR)]
+            if self.bending:
+                groups.append((bending_pairs(self.mesh), BEND))
+            self._surface = merge_springs(groups)
+        return self._surface
+
+    def whole(self) -> SpringNetwork:
+        """Every spring of the mesh (:func:`build_springs`)."""
+        if self._whole is None:
+            self._whole = build_springs(
+                self.mesh,
+                self.positions,
+                bending=self.bending,
+                internal=self.internal,
+                internal_cast_on=self.cast_on,
+            )
+        return self._whole
+
+    def struts_from(self, vertices: np.ndarray) -> np.ndarray:
+        """(k, 2) struts cast from ``vertices`` (indices), each to the far wall its inward
+        normal meets (the rules of :func:`internal_pairs`), cast once per vertex."""
+        vertices = np.unique(np.asarray(vertices, dtype=np.int64))
+        new = vertices[self._partner[vertices] == -2]
+        if len(new):
+            self._partner[new] = -1
+            if self._walls is None:
+                self._walls = casting_triangles(self.mesh)
+                # The tree, not the grid, whatever the crowding: a region's few hundred rays
+                # cost less through it, and so does building it (bench/bench_strut_casting.py
+                # times both on whole meshes; both find the same hits).
+                self._index = TriangleTree(self.positions, self._walls)
+            diagonal = float(np.linalg.norm(np.ptp(self.positions, axis=0)))
+            pairs, _ = _cast_struts(
+                self.mesh,
+                self.positions,
+                np.arange(self.mesh.n_vertices),
+                self.mesh.triangles,
+                diagonal,
+                np.cos(np.radians(60.0)),
+                walls=self._walls,
+                index=self._index,
+                rays_from=new,
+            )
+            keep = ~self.mesh.has_edge(pairs[:, 0], pairs[:, 1]) & (pairs[:, 0] != pairs[:, 1])
+            self._partner[pairs[keep, 0]] = pairs[keep, 1]
+        partner = self._partner[vertices]
+        has = partner >= 0
+        return np.stack([vertices[has], partner[has]], axis=1)
+
+    def around(self, free: np.ndarray) -> SpringNetwork:
+        """The springs a solve over the ``free`` vertices (bool per vertex) feels: the surface
+        springs with an end among them and the struts cast from them."""
+        surface = self.surface
+        if self._by_vertex is None:
+            s = len(surface.pairs)
+            self._by_vertex = sp.csr_matrix(
+                (
+                    np.ones(2 * s, dtype=np.int8),
+                    (surface.pairs.ravel(), np.repeat(np.arange(s), 2)),
+                ),
+                shape=(self.mesh.n_vertices, s),
+            )
+        vertices = np.flatnonzero(free)
+        by_vertex = self._by_vertex
+        # The springs of each free vertex: its row of ``by_vertex``, gathered at once.
+        starts = by_vertex.indptr[vertices]
+        lengths = by_vertex.indptr[vertices + 1] - starts
+        offsets = np.repeat(starts - (np.cumsum(lengths) - lengths), lengths)
+        touching = np.unique(by_vertex.indices[offsets + np.arange(int(lengths.sum()))])
+        pairs, kinds = surface.pairs[touching], surface.kinds[touching]
+        groups = [(pairs[kinds == k], k) for k in (EDGE, SHEAR, BEND)]
+        if self.internal:
+            groups.append((self.struts_from(vertices), INTERNAL))
+        return merge_springs(groups)

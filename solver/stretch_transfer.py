@@ -7,14 +7,18 @@ springs, source/target rest lengths, the target's gradient operator, its own fra
 set of fixed vertices, the factorised matrices. Each :meth:`Transfer.solve` then costs one
 shape's worth of work.
 
-Here: the order of a solve (checks, frames, shape, guess, starting candidates, the stretch
-solve, the repair, placement) and what is remembered between solves (the deformed sources
-measured, the fixed sets, the inversion repairs, L-BFGS's memory). Everything below it is a
-module of its own that imports nothing from here: the setup in :mod:`solver.target_setup`,
-the per-shape records in :mod:`solver.prepared_shapes`, what is built per set of held vertices
-in :mod:`solver.fixed_sets`, the inversion repair in :mod:`solver.inversion_repair`, a stage's
-minimisation and report in :mod:`solver.solve_stages`, the options in
-:mod:`solver.transfer_options`.
+Here: the order of a solve (checks, frames, shape, the gradient transfer, where its gradients
+are ambiguous, the equilibrium of the springs there, the repair, placement, soft pins) and
+what is kept between solves to save work: the deformed sources measured, the fixed sets, the
+preconditioners, and L-BFGS's memory for a warm start the caller asks for. None of it
+changes an answer: the same shape and options give the same positions, to the bit, whatever
+was solved before. Everything below it is a module of its own that imports nothing from here:
+the setup in :mod:`solver.target_setup`, the per-shape records in
+:mod:`solver.prepared_shapes`, what is built per set of held vertices in
+:mod:`solver.fixed_sets`, where the springs act in :mod:`solver.gradient_ambiguity`, a region's
+problem in :mod:`solver.equilibrium_problems`, the inversion repair in
+:mod:`solver.inversion_repair`, a stage's minimisation and report in
+:mod:`solver.solve_stages`, the options in :mod:`solver.transfer_options`.
 """
 
 from __future__ import annotations
@@ -27,7 +31,9 @@ from typing import Any
 import numpy as np
 
 from .diagnostics import TransferInfo
-from .fixed_sets import FixedSet, FixedSets
+from .equilibrium_problems import Problems, RegionProblem
+from .fixed_sets import FixedSets
+from .gradient_ambiguity import EquilibriumRegion, equilibrium_region, whole_region
 from .input_checks import (
     check_flag,
     check_pins,
@@ -36,10 +42,9 @@ from .input_checks import (
     check_tolerance,
     check_whole_number,
 )
-from .inversion_repair import InversionRepair, Repair
+from .inversion_repair import inverted_in, region_rows, repair_inversions
 from .local_frames import RotationField
 from .lru_cache import LRUCache
-from .multigrid import MultigridPreconditioner
 from .prepared_shapes import PreparedShape, SourceShape
 from .solve_stages import keep_stage_answer, minimize_stage
 from .target_setup import TargetSetup
@@ -51,7 +56,7 @@ METHODS = ("stretch", "deformation_gradient", "offset", "local_deformation_gradi
 # The methods that take the source's gradients and offsets in the target's own frames; the
 # plain deformation gradient stays Sumner and Popovic's, in world axes.
 _LOCAL_METHODS = ("local_deformation_gradient",)
-CACHE_SIZE = 4  # entries of each cache: fixed sets, source shapes, repairs, failed repairs
+CACHE_SIZE = 4  # entries of each cache: fixed sets, source shapes, preconditioners
 
 
 @dataclass
@@ -92,17 +97,20 @@ class _FromSetup:
 class Transfer:
     """Transfers deformations of one source onto one target, reusing all precomputation.
 
-    Not thread-safe: :meth:`solve` fills caches (factorisations per set of fixed vertices,
-    the last deformed shapes, remembered inversion repairs). Serialise calls on one object;
-    separate objects are independent, and so are the :meth:`sibling` objects that share one
-    setup: independent shapes are solved in parallel on siblings, one per thread.
+    Not thread-safe: :meth:`solve` fills caches (factorisations per set of fixed vertices and
+    per region, the last deformed shapes). Serialise calls on one object; separate objects
+    are independent, and so are the :meth:`sibling` objects that share one setup: independent
+    shapes are solved in parallel on siblings, one per thread. The caches only save work: a
+    solve's answer depends on its shape and options alone, never on what was solved before,
+    except where a caller asks for a warm start (``initial=``, ``previous=``).
 
-    The keyword options (``bending``, ``internal``, ``regularization``, ``stiffness``,
-    ``tolerance``, ``max_iterations``, ``max_seconds``, ``keep_static``, ``static_tolerance``,
-    ``solver``, ``multigrid``, ``repair_inversions``, ``frames``) are those of
-    :class:`~solver.transfer_options.TransferOptions`, which says what each does and accepts;
-    the defaults are its defaults. They are checked and kept, read-only, as ``self.options``.
-    A solve's own ``tolerance`` and ``repair_inversions`` are arguments of :meth:`solve`.
+    The keyword options (``bending``, ``internal``, ``regularization``, ``equilibrium``,
+    ``stiffness``, ``tolerance``, ``max_iterations``, ``max_seconds``, ``keep_static``,
+    ``static_tolerance``, ``solver``, ``multigrid``, ``repair_inversions``, ``frames``) are
+    those of :class:`~solver.transfer_options.TransferOptions`, which says what each does and
+    accepts; the defaults are its defaults. They are checked and kept, read-only, as
+    ``self.options``. A solve's own ``tolerance`` and ``repair_inversions`` are arguments of
+    :meth:`solve`.
 
     What depends only on the pair and the options is ``self.setup``, a
     :class:`~solver.target_setup.TargetSetup` (of the class ``setup_class``); its attributes
@@ -128,30 +136,17 @@ class Transfer:
     # rotation field and the regulariser).
     setup_class: type[TargetSetup] = TargetSetup
 
-    # The setup's, under the names they have always had on a Transfer (TargetSetup says what
-    # each holds).
+    # The setup's, under the names they have on a Transfer (TargetSetup says what each holds).
     source_rest = _FromSetup()
     target_rest = _FromSetup()
     options = _FromSetup()
     mesh = _FromSetup()
     triangles = _FromSetup()
-    hierarchy = _FromSetup()
     edge_scale = _FromSetup()
-    source_edge_scale = _FromSetup()
     alignment = _FromSetup()
     gradient = _FromSetup()
     triangle_valid = _FromSetup()
-    laplacian_dg = _FromSetup()
     springs = _FromSetup()
-    rest_source = _FromSetup()
-    rest_target = _FromSetup()
-    zero_source = _FromSetup()
-    regularization_unit = _FromSetup()
-    regularization_weight = _FromSetup()
-    preconditioner_weights = _FromSetup()
-    n_parts = _FromSetup()
-    part = _FromSetup()
-    loose = _FromSetup()
 
     def __init__(
         self,
@@ -162,6 +157,7 @@ class Transfer:
         bending: bool = TransferOptions.bending,
         internal: bool = TransferOptions.internal,
         regularization: float = TransferOptions.regularization,
+        equilibrium: str = TransferOptions.equilibrium,
         stiffness: str = TransferOptions.stiffness,
         tolerance: float = TransferOptions.tolerance,
         max_iterations: int = TransferOptions.max_iterations,
@@ -180,6 +176,7 @@ class Transfer:
             bending=bending,
             internal=internal,
             regularization=regularization,
+            equilibrium=equilibrium,
             stiffness=stiffness,
             tolerance=tolerance,
             max_iterations=max_iterations,
@@ -199,17 +196,18 @@ class Transfer:
         """What solves fill and later solves reuse, empty."""
         self._fixed_sets = FixedSets(CACHE_SIZE)
         self._source_shapes: LRUCache[bytes, SourceShape] = LRUCache(CACHE_SIZE)
-        self._inversion_repair = InversionRepair(CACHE_SIZE)
-        # The last stretch solve's L-BFGS curvature pairs, keyed by what they belong to.
+        self._problems = Problems(CACHE_SIZE)
+        # The last stretch solve's L-BFGS curvature pairs, keyed by the region they belong to:
+        # a warm start the caller asks for continues with them.
         self._curvature: tuple = (None, [])
 
     def sibling(self) -> Transfer:
         """Another ``Transfer`` on this one's setup, with caches of its own.
 
-        The setup (springs, rest lengths, the target's frames) is only read by a solve, so
-        siblings may solve at the same time in separate threads, at no cost of setting up
-        again; what one solve remembers for later ones (factorisations of its held vertices,
-        repairs) stays with its object. Every answer is the one this object would give.
+        The setup (rest shapes, frames, springs) is shared, so siblings may solve at the same
+        time in separate threads at no cost of setting up again; what one solve keeps for
+        later ones (factorisations) stays with its object. Every answer is the one this object
+        would give.
         """
         other = object.__new__(type(self))
         other.setup = self.setup
@@ -226,15 +224,15 @@ class Transfer:
     @property
     def frames(self) -> RotationField:
         """How far each part of the target is turned from the source's rest (found during
-        the setup when the stretch solve uses the target's own frames, else on first use)."""
+        the setup when the options take the target's own frames, else on first use)."""
         return self.setup.frames
 
     def forget_shapes(self) -> None:
-        """Drop what is remembered per deformed source (its gradients, inversion repairs that
-        helped or did not, L-BFGS memory); the precomputation for the target stays. The next
+        """Drop what is kept per deformed source (its gradients) and per region (their
+        factorisations, L-BFGS memory); the precomputation for the target stays. The next
         solve of a shape then costs what a new shape costs (the benchmark's further pose)."""
         self._source_shapes.clear()
-        self._inversion_repair.forget()
+        self._problems.clear()
         self._curvature = (None, [])
 
     def solve(
@@ -261,9 +259,11 @@ class Transfer:
             values above 1 exaggerate (rest lengths ``r_T * (r_S~ / r_S) ** ratio`` stay
             positive for every ratio); limited to [-10, 10].
         pinned : None, int array, bool mask or float weights in [0, 1]
-            Vertices held at their target positions (weights between 0 and 1 hold softly).
-            An int array is a list of indices, but one of length n holding only 0s and 1s is
-            read as a mask (see :func:`~solver.input_checks.check_pins`).
+            Vertices held at their target positions. A weight ``w`` keeps that share of the
+            vertex where the target has it: it moves ``1 - w`` of the way the transfer
+            without soft pins moves it (1 holds it exactly, and the transfer around it knows;
+            0 leaves it free). An int array is a list of indices, but one of length n holding
+            only 0s and 1s is read as a mask (see :func:`~solver.input_checks.check_pins`).
         method : {"stretch", "deformation_gradient", "offset", "local_deformation_gradient"}
             The stretch transfer; Sumner and Popovic's deformation-gradient transfer in world
             axes (after the global similarity fit), the reference of the field; the plain
@@ -272,19 +272,18 @@ class Transfer:
             starting guess).
         initial : (n, 3) float array, optional
             A previous answer to start the stretch solve from (a warm start); used when it
-            has lower energy than the other starting candidates (the deformation-gradient
-            transfer and the offset copy).
+            has lower energy than the gradient transfer.
         previous : TransferResult, optional
             The result of an earlier solve on this object (the previous frame of an
-            animation): how far its answer moved from its own gradient-transfer guess is
-            carried onto this solve's guess, another starting candidate: over an animation
-            it saves iterations where the previous answer alone saves none
-            (bench/bench_animation.py). When a warm start or this candidate is chosen, the
-            last stretch solve's L-BFGS memory (on the same held vertices) starts this one
-            too, so nearby solves (the ratio slider's steps) take fewer iterations.
+            animation): how far its answer moved from its own gradient transfer is carried
+            onto this solve's, another starting candidate. When a warm start or this
+            candidate is chosen, the last stretch solve's L-BFGS memory (over the same
+            region) starts this one too, so nearby solves (the ratio slider's steps) take
+            fewer iterations.
         tolerance : float, optional
-            This solve's relative residual tolerance instead of the object's (the ratio
-            slider's drag preview uses 1e-3).
+            This solve's stopping rule instead of the object's (the share of the target's
+            size that the last step may still move a vertex; the ratio slider's drag preview
+            uses a looser one).
         max_iterations : int, optional
             This solve's cap on each stage's iterations instead of the object's, so that one
             setup serves solves of several qualities.
@@ -315,17 +314,12 @@ class Transfer:
             repair_inversions = check_flag("repair_inversions", repair_inversions)
         info = TransferInfo(method=method, ratio=ratio, parts=setup.n_parts)
         info.tolerance = tolerance
+        info.size = setup.size
+        info.move_tolerance = tolerance * setup.size
         info.max_iterations = max_iterations
-        info.springs = setup.springs.counts()
         info.degenerate_polygons = setup.mesh.n_degenerate
         info.degenerate_triangles = int(np.count_nonzero(~setup.triangle_valid))
         info.loose_vertices = int(setup.loose.sum())
-        info.zero_length_springs = int(setup.zero_source.sum())
-        if info.zero_length_springs:
-            info.warnings.append(
-                f"{info.zero_length_springs} springs have zero length in the source reference; "
-                "their length change is copied instead of their stretch ratio"
-            )
 
         local = method in _LOCAL_METHODS or (
             method == "stretch" and setup.options.frames == "local"
@@ -350,44 +344,40 @@ class Transfer:
         held = static | hard | setup.loose
         guess = None
         if method == "offset" or ratio == 0.0:
-            positions = self._offset_copy(deformed, ratio, pins)
+            positions = setup.target_rest + ratio * (deformed - setup.source_rest)
         else:
             t0 = time.perf_counter()
-            fixed_set = self._fixed_sets.get(setup, held, pins if soft.any() else None)
+            fixed_set = self._fixed_sets.get(setup, held)
             info.seconds["factorize"] = time.perf_counter() - t0
             info.free_vertices = int(fixed_set.free.sum())
-            if isinstance(fixed_set.preconditioner, MultigridPreconditioner):
-                info.multigrid_levels = list(fixed_set.preconditioner.sizes)
+            if fixed_set.grids:
+                info.multigrid_levels = [fixed_set.grids[0].shape[0]] + [
+                    grid.shape[1] for grid in fixed_set.grids
+                ]
             t0 = time.perf_counter()
-            # As a starting guess the gradient transfer need not be exact (an iterative
-            # solve may stop early); as the answer it must be.
-            guess = self._deformation_gradient(
-                fixed_set, shape, 1e-5 if method == "stretch" else 1e-8
+            guess = fixed_set.gradient_solver.solve(
+                shape.jacobians, setup.target_rest, shape.guide, 1e-8
             )
             info.seconds["guess"] = time.perf_counter() - t0
-            info.inverted_in_guess = setup.count_inverted(guess, shape)
-            if method != "stretch":
-                positions = guess
-            else:
-                t0 = time.perf_counter()
-                repair = self._inversion_repair.remembered(fixed_set, shape)
-                carried = None
-                if previous is not None and previous.guess is not None:
-                    carried = guess + (previous.positions - previous.guess)
-                positions = self._stretch(fixed_set, shape, guess, initial, info, repair, carried)
-                info.seconds["solve"] = time.perf_counter() - t0
-                if repair_inversions:
-                    t0 = time.perf_counter()
-                    positions = self._inversion_repair.run(
-                        setup, fixed_set, shape, guess, positions, info
-                    )
-                    info.seconds["repair"] = time.perf_counter() - t0
+            guess_inverted = setup.inverted(guess, shape)
+            info.inverted_in_guess = int(np.count_nonzero(guess_inverted))
+            positions, inverted = guess, guess_inverted
+            if method == "stretch":
+                positions, inverted = self._equilibrium(
+                    shape, held, guess, guess_inverted, initial, previous, info, repair_inversions
+                )
         positions[setup.loose] = shape.guide[setup.loose]
-        info.inverted_triangles = setup.count_inverted(positions, shape)
+        if soft.any():
+            # A soft pin of weight w keeps that share of the vertex at the target's shape.
+            positions = setup.target_rest + (1.0 - pins)[:, None] * (positions - setup.target_rest)
+        if guess is None or soft.any():
+            info.inverted_triangles = setup.count_inverted(positions, shape)
+        else:
+            info.inverted_triangles = int(np.count_nonzero(inverted))
         if info.inverted_triangles > info.inverted_in_guess and method == "stretch":
             info.warnings.append(
                 f"{info.inverted_triangles} triangles came out inverted "
-                f"({info.inverted_in_guess} in the starting guess)"
+                f"({info.inverted_in_guess} in the gradient transfer it started from)"
             )
         if not np.all(np.isfinite(positions)):  # never hand NaN to a caller
             raise FloatingPointError("transfer produced non-finite positions")
@@ -401,90 +391,122 @@ class Transfer:
     ) -> PreparedShape:
         """The source's gradients, their normal maps and the offset guide for one solve, in
         the target's own ``frames`` when given, else in the aligned source's axes (the
-        deformed source measured once, then remembered)."""
+        deformed source measured once, then kept)."""
         digest = hashlib.blake2b(deformed.tobytes(), digest_size=16).digest()
         source = self._source_shapes.get(digest)
         if source is None:
             source = self._source_shapes.put(digest, self.setup.measure_source(deformed))
         return self.setup.prepare_shape(source, deformed, digest, ratio, frames)
 
-    def _offset_copy(self, deformed: np.ndarray, ratio: float, pins: np.ndarray) -> np.ndarray:
-        """The plain offset copy ``T + ratio (S~ - S)``; pins scale the offset down."""
-        offset = ratio * (deformed - self.setup.source_rest)
-        return self.setup.target_rest + (1.0 - pins)[:, None] * offset
-
-    def _deformation_gradient(
-        self, fixed_set: FixedSet, shape: PreparedShape, relative_tolerance: float = 1e-8
-    ) -> np.ndarray:
-        return fixed_set.gradient_solver.solve(
-            shape.jacobians, self.setup.target_rest, shape.guide, relative_tolerance
-        )
-
-    def _stretch(
-        self,
-        fixed_set: FixedSet,
-        shape: PreparedShape,
-        guess: np.ndarray,
-        initial: np.ndarray | None,
-        info: TransferInfo,
-        repair: Repair | None = None,
-        carried: np.ndarray | None = None,
-    ) -> np.ndarray:
-        """Solve the equilibrium; with ``repair`` (remembered for this shape) its boosted
-        regulariser is used from the start, so a warm start from a repaired answer (the
-        ratio slider) begins next to its equilibrium."""
+    def _region(self, shape: PreparedShape, held: np.ndarray) -> EquilibriumRegion:
+        """Where the springs solve this shape: around its ambiguous gradients, or everywhere."""
         setup = self.setup
-        layout = fixed_set.layout if repair is None else repair.layout
-        positions = np.array(setup.target_rest, copy=True)
-        if layout.n_free == 0:
-            return positions
-        free_index = layout.free_index
-        weights = None if repair is None else repair.weights
-        energy = setup.energy(layout, shape, guess[free_index], weights)
-        _, g_ref = energy.energy_gradient(setup.target_rest[free_index])
-        reference = energy.gradient_norm(g_ref)
-        # Below this the springs already rest at the target (parts that only move rigidly):
-        # the force is round-off, nothing to solve; such parts are still placed below.
-        negligible = 1e-10 * float(np.linalg.norm(energy.stiffness)) * setup.edge_scale
-        if reference <= negligible:
-            return setup.place_floating(positions, guess, fixed_set.floating_parts)
-        # Start from the lowest-energy candidate: the gradient transfer is usually best, but
-        # not always (the offset copy is on some expressions; docs/benchmarks.md, "Starting
-        # guess"); a warm start (a previous answer) competes too. Each costs one energy
-        # evaluation.
-        candidates = self._start_candidates(guess, shape, initial, carried)
-        energies = {name: energy.energy(x[free_index]) for name, x in candidates.items()}
-        info.start = min(energies, key=energies.get)
-        info.warm_started = info.start in ("warm start", "previous correction")
-        y0 = candidates[info.start][free_index]
-        preconditioner = fixed_set.preconditioner if repair is None else repair.preconditioner
-        stage = "solve" if repair is None else "solve (remembered repair)"
-        # A warm start continues a nearby solve (the slider's previous ratio, the previous
-        # frame): its last curvature pairs start L-BFGS's memory too.
-        curvature_key = fixed_set.key, repair is not None
-        curvature = ()
-        if info.warm_started and self._curvature[0] == curvature_key:
-            curvature = self._curvature[1]
-        positions[free_index], stats = minimize_stage(
-            energy, y0, preconditioner, reference, info, stage, setup.options, curvature
-        )
-        keep_stage_answer(info, stats, reference, stage)
-        self._curvature = curvature_key, stats.curvature
-        return setup.place_floating(positions, guess, fixed_set.floating_parts)
+        regularization = setup.options.regularization
+        if setup.options.equilibrium == "everywhere":
+            return whole_region(setup.gradient, held, regularization)
+        ambiguity = setup.ambiguity(shape.jacobians)
+        return equilibrium_region(setup.mesh, setup.gradient, ambiguity, held, regularization)
 
-    def _start_candidates(
+    def _equilibrium(
         self,
-        guess: np.ndarray,
         shape: PreparedShape,
+        held: np.ndarray,
+        guess: np.ndarray,
+        guess_inverted: np.ndarray,
+        initial: np.ndarray | None,
+        previous: TransferResult | None,
+        info: TransferInfo,
+        repair: bool,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The equilibrium of the springs over the shape's region, every other vertex at the
+        gradient transfer ``guess`` (whose inverted triangles are ``guess_inverted``), repaired
+        where the springs flipped triangles; and its inverted triangles."""
+        setup = self.setup
+        t0 = time.perf_counter()
+        region = self._region(shape, held)
+        info.ambiguous_triangles = region.seeds
+        info.equilibrium_vertices = region.n_free
+        info.start = "deformation gradient"
+        if region.n_free == 0:
+            info.seconds["solve"] = time.perf_counter() - t0
+            return guess, guess_inverted
+        whole = setup.options.equilibrium == "everywhere"
+        problem = self._problems.problem(setup, region, shape, guess, whole)
+        info.springs = problem.network.springs.counts()
+        info.zero_length_springs = int(problem.network.zero_source.sum())
+        if info.zero_length_springs:
+            info.warnings.append(
+                f"{info.zero_length_springs} springs have zero length in the source reference; "
+                "their length change is copied instead of their stretch ratio"
+            )
+        carried = None
+        if previous is not None and previous.guess is not None:
+            carried = guess + (previous.positions - previous.guess)
+        positions = self._minimize(problem, shape, guess, initial, carried, info)
+        info.seconds["solve"] = time.perf_counter() - t0
+        if repair and setup.options.regularization >= 0:
+            t0 = time.perf_counter()
+            positions = repair_inversions(
+                setup,
+                self._problems,
+                region,
+                shape,
+                guess,
+                positions,
+                guess_inverted,
+                info,
+                whole,
+                info.move_tolerance,
+            )
+            info.seconds["repair"] = time.perf_counter() - t0
+        rows = region_rows(setup, region)
+        return positions, inverted_in(setup, positions, shape, guess_inverted, rows)
+
+    def _minimize(
+        self,
+        problem: RegionProblem,
+        shape: PreparedShape,
+        guess: np.ndarray,
         initial: np.ndarray | None,
         carried: np.ndarray | None,
-    ) -> dict[str, np.ndarray]:
-        candidates = {"deformation gradient": guess, "offset copy": shape.guide}
+        info: TransferInfo,
+    ) -> np.ndarray:
+        """The region's equilibrium from the lowest-energy start: the gradient transfer, or a
+        warm start the caller gave (an earlier answer, or an earlier correction carried)."""
+        setup = self.setup
+        free_index = problem.free_index
+        energy, reference = problem.energy, problem.reference
+        positions = np.array(guess, copy=True)
+        # Below this the springs already rest at the target (parts that only move rigidly):
+        # the force is round-off, nothing to solve.
+        negligible = 1e-10 * float(np.linalg.norm(energy.stiffness)) * setup.edge_scale
+        if reference <= negligible:
+            return positions
+        candidates = {"deformation gradient": guess}
         if initial is not None:
             candidates["warm start"] = initial
         if carried is not None:
             candidates["previous correction"] = carried
-        return candidates
+        energies = {name: energy.energy(x[free_index]) for name, x in candidates.items()}
+        info.start = min(energies, key=energies.get)
+        info.warm_started = info.start != "deformation gradient"
+        curvature = ()
+        if info.warm_started and self._curvature[0] == problem.key:
+            curvature = self._curvature[1]
+        positions[free_index], stats = minimize_stage(
+            energy,
+            candidates[info.start][free_index],
+            problem.preconditioner,
+            reference,
+            info,
+            "solve",
+            setup.options,
+            info.move_tolerance,
+            curvature,
+        )
+        keep_stage_answer(info, stats, reference, "solve")
+        self._curvature = problem.key, stats.curvature
+        return setup.place_floating(positions, guess, problem.region.free)
 
 
 def transfer(

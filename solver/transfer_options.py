@@ -21,12 +21,14 @@ from .input_checks import (
     check_whole_number,
 )
 
-# bench/tolerance_study.py: the loosest tolerance with under 1% of an edge everywhere
-DEFAULT_TOLERANCE = 3e-5
-DEFAULT_REGULARIZATION = 0.03
+# bench/stopping_rule.py: the loosest with every vertex within 1% of an edge of a solve run
+# far tighter, on every case measured.
+DEFAULT_TOLERANCE = 3e-6
+DEFAULT_REGULARIZATION = 0.2
 STIFFNESS_CHOICES = ("deformed", "target")
 SOLVER_CHOICES = ("lbfgs", "newton")
 FRAMES_CHOICES = ("local", "world")
+EQUILIBRIUM_CHOICES = ("ambiguous", "everywhere")
 
 
 @dataclass(frozen=True)
@@ -45,16 +47,25 @@ class TransferOptions:
     internal : bool
         Add internal springs through the volume of closed parts.
     regularization : float, >= 0
-        Weight of a deformation-gradient term added to the spring energy, relative to the
-        springs' own stretching stiffness. 0 is the paper's pure mass-spring equilibrium;
-        the default makes the soft bending modes (which distance springs cannot hold on flat
-        or gently curved skin) well determined: faster, closer to references, fewer inverted
-        triangles. ``docs/benchmarks.md`` has the measurements behind the default.
+        Weight of the deformation-gradient term where the springs decide, in units of the
+        springs' own stretching stiffness (the edge springs' length per unit of area). 0 is
+        the paper's pure mass-spring equilibrium there; a small weight holds the soft bending
+        modes that distance springs cannot hold on flat or gently curved skin.
+        ``docs/benchmarks.md`` has the measurements behind the default.
+    equilibrium : {"ambiguous", "everywhere"}
+        Where the equilibrium of the springs is solved. "ambiguous": where the transferred
+        gradients are ambiguous (they change when taken in each triangle's own frame: an
+        eyelid unfolding over the eye), with a margin, the rest staying at the
+        deformation-gradient transfer, which is as close to every reference measured there
+        (:mod:`solver.gradient_ambiguity`). "everywhere": over the whole mesh with
+        ``regularization`` on every triangle, the seed's equilibrium (kept for comparisons).
     stiffness : {"deformed", "target"}
         Spring constants ``1 / r`` from the transferred rest length (the seed's choice) or from
         the target's rest length.
     tolerance : float in (0, 1)
-        Stop when the net force falls below this fraction of its value at the target rest.
+        Stop when no vertex is predicted to move further than this fraction of the target's
+        size (the diagonal of its bounding box): the largest move of the minimiser's full
+        step, the distance still to go on its local model.
     max_iterations : whole number >= 1
         Cap on the minimiser's iterations (per stage).
     max_seconds : float > 0
@@ -89,6 +100,7 @@ class TransferOptions:
     bending: bool = True
     internal: bool = True
     regularization: float = DEFAULT_REGULARIZATION
+    equilibrium: str = "ambiguous"
     stiffness: str = "deformed"
     tolerance: float = DEFAULT_TOLERANCE
     max_iterations: int = 1000
@@ -105,6 +117,7 @@ class TransferOptions:
             "bending": check_flag("bending", self.bending),
             "internal": check_flag("internal", self.internal),
             "regularization": check_number("regularization", self.regularization),
+            "equilibrium": check_choice("equilibrium", self.equilibrium, EQUILIBRIUM_CHOICES),
             "stiffness": check_choice("stiffness", self.stiffness, STIFFNESS_CHOICES),
             "tolerance": check_tolerance(self.tolerance),
             "max_iterations": check_whole_number("max_iterations", self.max_iterations),

@@ -215,6 +215,29 @@ def smiling_head_pair() -> tuple[bpy.types.Object, bpy.types.Object]:
     return source, target
 
 
+def mesh_object(name: str, vertices: np.ndarray, sizes: np.ndarray, indices: np.ndarray):
+    """A mesh object of these vertices and polygons (Blender's flat layout), linked."""
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    faces = [tuple(int(i) for i in indices[s : s + k]) for s, k in zip(starts, sizes, strict=True)]
+    mesh = bpy.data.meshes.new(name)
+    mesh.from_pydata([tuple(v) for v in np.asarray(vertices, dtype=np.float64)], [], faces)
+    return link(bpy.data.objects.new(name, mesh))
+
+
+def rippled_pair() -> tuple[bpy.types.Object, bpy.types.Object]:
+    """A round tube with a "Stretch" key (its middle stretched along the axis) and a target
+    whose skin ripples: there the transferred gradients are ambiguous and the springs solve
+    (bench/procedural_meshes.py, ``rippled_tube_case``)."""
+    from procedural_meshes import rippled_tube_case
+
+    case = rippled_tube_case(1500)
+    sizes, indices = case.faces.sizes, case.faces.indices
+    source = mesh_object("Tube", case.source_rest, sizes, indices)
+    target = mesh_object("RippledTube", case.target_rest, sizes, indices)
+    add_shape_key(source, "Stretch", case.source_deformed)
+    return source, target
+
+
 def select_only(*objects: bpy.types.Object, active: bpy.types.Object | None = None) -> None:
     for ob in bpy.context.view_layer.objects:
         ob.select_set(False)

@@ -253,23 +253,23 @@ def test_solver_value_errors_become_the_projects_error(scenes, api, heads):
     )
 
 
-def test_a_solve_that_does_not_converge_writes_nothing(scenes, api, extension, heads, monkeypatch):
+def test_a_solve_that_does_not_converge_writes_nothing(scenes, api, extension, monkeypatch):
     options = extension.blender_data.options
     monkeypatch.setitem(options.QUALITY_PRESETS, "fast", options.QualityPreset("Fast", 1e-9, 1))
-    source, target = heads
+    source, target = scenes.rippled_pair()  # the springs solve part of it
     before = state(target)
     with pytest.raises(
-        api.NotConvergedError, match="did not converge: relative residual"
+        api.NotConvergedError, match="did not converge: a vertex would still move"
     ) as caught:
-        api.transfer_shape_key(source, "Smile", target, quality="fast")
+        api.transfer_shape_key(source, "Stretch", target, quality="fast")
     assert state(target) == before
-    assert not caught.value.info.converged and caught.value.info.relative_residual > 1e-9
-    assert (caught.value.target_name, caught.value.key_name) == ("NewHead", "Smile")
+    assert not caught.value.info.converged and caught.value.info.remaining_move > 1e-9
+    assert (caught.value.target_name, caught.value.key_name) == ("RippledTube", "Stretch")
 
     outcome = api.transfer_shape_key(
-        source, "Smile", target, quality="fast", accept_unconverged=True
+        source, "Stretch", target, quality="fast", accept_unconverged=True
     )
-    assert not outcome.info.converged and any("residual" in w for w in outcome.warnings)
+    assert not outcome.info.converged and any("still to move" in w for w in outcome.warnings)
 
 
 def test_transfer_all_needs_keys_that_match(scenes, api, heads):

@@ -175,10 +175,15 @@ def test_errors_are_reported_and_nothing_is_written(scenes, heads):
 
 
 def test_a_solve_that_does_not_converge_is_a_warning_and_writes_nothing(
-    scenes, heads, extension, monkeypatch
+    scenes, extension, monkeypatch
 ):
     bpy = scenes.bpy
-    _, target, settings = heads
+    source, target = scenes.rippled_pair()  # the springs solve part of it
+    scenes.select_only(target)
+    settings = bpy.context.scene.stretch_transfer
+    settings.source = source
+    settings.deformed_mode = "SHAPE_KEY"
+    settings.deformed_key = "Stretch"
     options = extension.blender_data.options
     monkeypatch.setitem(options.QUALITY_PRESETS, "fast", options.QualityPreset("Fast", 1e-9, 1))
     settings.quality = "fast"
@@ -186,4 +191,4 @@ def test_a_solve_that_does_not_converge_is_a_warning_and_writes_nothing(
     assert key_names(target) == []
     settings.accept_unconverged = True
     assert bpy.ops.stretch_transfer.transfer() == {"FINISHED"}
-    assert key_names(target) == ["Basis", "Smile"]
+    assert key_names(target) == ["Basis", "Stretch"]

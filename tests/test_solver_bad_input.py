@@ -90,7 +90,8 @@ def test_zero_length_edges_in_the_source_are_handled_and_counted(mesh):
     s = v.copy()
     s[f[0, 1]] = s[f[0, 0]]  # a welded-but-not-merged pair: stretch ratio undefined
     deformed = s * [1.0, 1.0, 1.3]
-    r = Transfer(s, v, f).solve(deformed)
+    # Counted among the springs a solve feels: over the whole mesh here.
+    r = Transfer(s, v, f, equilibrium="everywhere").solve(deformed)
     assert r.info.zero_length_springs >= 1
     assert any("zero length in the source" in w for w in r.info.warnings)
     assert np.all(np.isfinite(r.positions))

@@ -47,10 +47,13 @@ def test_ict_face_parts_that_move_rigidly_follow_the_source(ict_transfer):
     r = t.solve(d["expr_meshes_on_neutral"][j])
     gt = d["gt_subject_expr"][0, j]
     delta = d["expr_deltas"][j]
-    moved_parts = [p for p in range(t.n_parts) if np.all(np.any(delta[t.part == p] != 0, axis=1))]
+    part = t.setup.part
+    moved_parts = [
+        p for p in range(t.setup.n_parts) if np.all(np.any(delta[part == p] != 0, axis=1))
+    ]
     assert moved_parts, "jawOpen moves the lower teeth and gums as whole parts"
     for p in moved_parts:
-        idx = t.part == p
+        idx = part == p
         assert np.abs(r.positions[idx] - gt[idx]).max() < 0.5 * t.edge_scale
 
 
@@ -89,22 +92,64 @@ def test_makehuman_expressions_converge_without_nan(makehuman_transfers, unit):
     assert mean < 0.1
 
 
-def test_forgetting_shapes_makes_a_repeat_cost_what_a_new_shape_costs(makehuman_transfers):
-    # The mouth unit flips lip-corner slivers: its repair is remembered, so a repeat starts
-    # from the boosted regulariser; forgotten, the repeat is the first solve once more.
+def relative_error(positions, reference, target_rest, expression):
+    """``rel`` of the brief: RMS |Y - GT| / RMS |GT - T|, after a rigid fit for poses."""
+    if not expression:
+        from solver.rigid_alignment import fit_rigid
+
+        positions = fit_rigid(positions, reference).apply(positions)
+    motion = np.sqrt(np.mean(np.sum((reference - target_rest) ** 2, axis=1)))
+    return float(np.sqrt(np.mean(np.sum((positions - reference) ** 2, axis=1))) / motion)
+
+
+@pytest.mark.parametrize("target", [1, 2])
+@pytest.mark.parametrize("unit", [0, 1, 2, 3])
+def test_the_equilibrium_is_never_behind_the_gradient_transfer_it_starts_from(
+    makehuman_transfers, target, unit
+):
+    """Every expression unit (the artists' sculpts are the references): the stretch solve is
+    at least as close as its own start, the deformation-gradient transfer in the target's
+    frames with the still vertices held; where the gradients fold an eyelid it is far ahead."""
+    d, transfers = makehuman_transfers
+    t = transfers[target]
+    source, reference = d["expr"][0, unit], d["expr"][target, unit]
+    ours = t.solve(source).positions
+    start = t.solve(source, method="local_deformation_gradient").positions
+    rest = d["rest"][target]
+    rel = relative_error(ours, reference, rest, True)
+    rel_start = relative_error(start, reference, rest, True)
+    assert rel <= rel_start
+    if d["unit_names"][unit] == "eye-left-closure":
+        assert rel <= 0.6 * rel_start
+
+
+@pytest.mark.parametrize("target", [1, 2])
+@pytest.mark.parametrize("pose", [0, 1])
+def test_on_poses_the_equilibrium_is_not_behind_its_start_either(makehuman_transfers, target, pose):
+    d, transfers = makehuman_transfers
+    t = transfers[target]
+    source, reference, rest = d["posed"][0, pose], d["posed"][target, pose], d["rest"][target]
+    ours = relative_error(t.solve(source).positions, reference, rest, False)
+    start = t.solve(source, method="local_deformation_gradient").positions
+    assert ours <= relative_error(start, reference, rest, False) + 1e-6
+
+
+def test_a_repeat_of_a_shape_is_solved_afresh_to_the_same_bits(makehuman_transfers):
+    # The mouth unit flips lip-corner slivers and is repaired; nothing of that is remembered,
+    # so a repeat runs the same stages and gives the same answer, forgotten or not.
     d, transfers = makehuman_transfers
     t = transfers[1]
-    t.forget_shapes()  # the module's other tests may have solved this shape already
     mouth = d["expr"][0, 0]
     first = t.solve(mouth)
-    remembered = t.solve(mouth)
+    repeat = t.solve(mouth)
     t.forget_shapes()
     again = t.solve(mouth)
-    assert [s.stage for s in first.info.stages] == ["solve", "repair (patch)", "repair"]
-    assert remembered.info.stages[0].stage == "solve (remembered repair)"
-    assert [s.stage for s in again.info.stages] == ["solve", "repair (patch)", "repair"]
-    assert again.info.iterations == first.info.iterations
-    np.testing.assert_array_equal(again.positions, first.positions)
+    stages = [s.stage for s in first.info.stages]
+    assert stages[0] == "solve" and stages[1:] and first.info.repaired_inversions > 0
+    for other in (repeat, again):
+        assert [s.stage for s in other.info.stages] == stages
+        assert other.info.iterations == first.info.iterations
+        np.testing.assert_array_equal(other.positions, first.positions)
 
 
 def test_ict_face_multigrid_agrees_with_the_factorised_solve(ict_face):
@@ -114,7 +159,7 @@ def test_ict_face_multigrid_agrees_with_the_factorised_solve(ict_face):
     faces = Polygons(d["poly_sizes"], d["poly_indices"])
     j = list(d["expr_names"]).index("noseSneer_R")
     runs = {
-        mg: Transfer(d["neutral"], d["subjects"][2], faces, multigrid=mg, tolerance=1e-6).solve(
+        mg: Transfer(d["neutral"], d["subjects"][2], faces, multigrid=mg, tolerance=1e-7).solve(
             d["expr_meshes_on_neutral"][j]
         )
         for mg in (True, False)
@@ -125,19 +170,24 @@ def test_ict_face_multigrid_agrees_with_the_factorised_solve(ict_face):
     assert np.abs(runs[True].positions - runs[False].positions).max() < 0.01 * edge
 
 
-def test_a_repair_that_does_not_help_is_dropped_after_its_patch_trial(ict_face):
-    """ICT jawOpen onto subject A: the springs fold lip slivers the repair cannot mend. The
-    patch trial says so, the whole mesh is not re-solved, and the result reports the solve
-    it kept (not the trial's residual)."""
+def test_the_inversion_repair_is_kept_only_when_fewer_triangles_stay_flipped(ict_face):
+    """ICT mouths onto subject A: the springs fold lip slivers; the repair is kept only with
+    fewer inverted triangles than the solve it started from, else dropped, saying so; what it
+    keeps never flips a triangle the gradient transfer kept upright, unless it had to."""
     d = ict_face
     faces = Polygons(d["poly_sizes"], d["poly_indices"])
-    j = list(d["expr_names"]).index("jawOpen")
-    r = Transfer(d["neutral"], d["subjects"][0], faces).solve(d["expr_meshes_on_neutral"][j])
-    assert [s.stage for s in r.info.stages] == ["solve", "repair (patch)"]
-    assert "the inversion repair did not help and was discarded" in r.info.warnings
-    assert r.info.repaired_inversions == 0
-    assert r.info.relative_residual == r.info.stages[0].relative_residual
-    assert r.info.converged
+    t = Transfer(d["neutral"], d["subjects"][0], faces)
+    for name in ("mouthPucker", "jawOpen", "mouthFunnel"):
+        shape = d["expr_meshes_on_neutral"][list(d["expr_names"]).index(name)]
+        plain = t.solve(shape, repair_inversions=False)
+        repaired = t.solve(shape)
+        assert repaired.info.inverted_triangles <= plain.info.inverted_triangles, name
+        if repaired.info.repaired_inversions:
+            assert repaired.info.inverted_triangles < plain.info.inverted_triangles
+            assert [s.stage for s in repaired.info.stages][1:2] == ["repair"]
+        elif any(s.stage == "repair" for s in repaired.info.stages):
+            assert "the inversion repair did not help and was discarded" in repaired.info.warnings
+            np.testing.assert_array_equal(repaired.positions, plain.positions)
 
 
 def crosspose_case(data, group, name) -> TransferCase:
