@@ -92,9 +92,10 @@ def main() -> None:
         "|---|---|---|---|---|---|---|",
     ]
     for group, name, med, iterations in rows:
+        further, scratch = med["st"] / med["dg"], med["st0"] / med["dg0"]
         lines.append(
-            f"| {group} | {name} | {med['st']:.3f} / {med['dg']:.3f} | {med['st'] / med['dg']:.2f} "
-            f"| {med['st0']:.3f} / {med['dg0']:.3f} | {med['st0'] / med['dg0']:.2f} | {iterations} |"
+            f"| {group} | {name} | {med['st']:.3f} / {med['dg']:.3f} | {further:.2f} "
+            f"| {med['st0']:.3f} / {med['dg0']:.3f} | {scratch:.2f} | {iterations} |"
         )
     lines += ["", "| group | further pose ratio, median (max) | from scratch ratio, median (max) |"]
     lines.append("|---|---|---|")

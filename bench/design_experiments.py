@@ -11,20 +11,80 @@
 
 Each prints a markdown table (docs/benchmarks.md quotes them). Iteration counts and errors do
 not depend on machine load; seconds do (quote medians of quiet runs).
+
+They study the seed's equilibrium over the whole mesh (``equilibrium="everywhere"``), not the
+solver's default over the ambiguous regions, with the gradient term's weight ``c`` in the
+seed's unit (every spring's length per area, of which the seed's default was 0.03): the solver
+now counts it in edge springs' length per area, so :func:`seed_transfer` converts. Where they
+solved tighter than the seed's default (1e-5 against 3e-5 of the net force), they now solve
+as much tighter than the stopping rule's default (:data:`TIGHT_TOLERANCE`).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
 import time
+from types import SimpleNamespace
 
 import numpy as np
 from cases import ict, makehuman, procedural
 
+import solver.equilibrium_problems as equilibrium_problems
 from solver import Transfer
 from solver.mesh_hierarchy import build_hierarchy
 from solver.rigid_alignment import fit_rigid
 from solver.springs import BEND, EDGE, INTERNAL, SHEAR
+from solver.target_setup import TargetSetup
+from solver.transfer_options import TransferOptions
+
+# The seed's default weight of the gradient term, in the seed's unit (see seed_transfer).
+SEED_REGULARIZATION = 0.03
+# A third of the stopping rule's default (a share of the target's size a vertex may still
+# move), as 1e-5 was a third of the seed's default relative force.
+TIGHT_TOLERANCE = 1e-6
+# Per case and spring options: how many of the solver's regularisation units make the seed's.
+_SEED_UNITS: dict[tuple, float] = {}
+
+
+def seed_unit(setup: TargetSetup) -> float:
+    """The seed's regularisation unit (every spring's length per area) in the solver's (the
+    edge springs' length per area): the whole network's length over the edges'."""
+    edge_length = setup.regularization_unit * float(setup.gradient.area.sum())
+    return float(setup.whole_network.rest_target.sum()) / edge_length
+
+
+def seed_transfer(case, c: float = SEED_REGULARIZATION, **options) -> Transfer:
+    """A ``Transfer`` of ``case`` solving the springs over the whole mesh with the gradient
+    term at ``c`` in the seed's unit; ``options`` are the other keyword arguments.
+
+    The unit is measured once per case and spring options, on a setup at ``c = 0`` (it
+    depends on which springs there are: struts off shortens the network), so that every ``c``
+    weighs what it weighed in the seed's experiments.
+    """
+
+    def build(regularization: float) -> Transfer:
+        return Transfer(
+            case.source_rest,
+            case.target_rest,
+            case.faces,
+            equilibrium="everywhere",
+            regularization=regularization,
+            **options,
+        )
+
+    key = (
+        case.name,
+        options.get("bending", TransferOptions.bending),
+        options.get("internal", TransferOptions.internal),
+    )
+    if key not in _SEED_UNITS:
+        probe = build(0.0)
+        _SEED_UNITS[key] = seed_unit(probe.setup)
+        if c == 0:
+            return probe
+    return build(c * _SEED_UNITS[key])
 
 
 def errors(t: Transfer, x: np.ndarray, reference: np.ndarray) -> tuple[float, float]:
@@ -38,21 +98,54 @@ def errors(t: Transfer, x: np.ndarray, reference: np.ndarray) -> tuple[float, fl
 
 def eq1_fidelity(t: Transfer, x: np.ndarray, deformed: np.ndarray) -> float:
     """RMS relative gap between realised edge lengths and eq. 1's rest lengths (moving edges)."""
-    pairs = t.springs.pairs
+    network = t.setup.whole_network
+    pairs = network.pairs
     length = np.linalg.norm(x[pairs[:, 0]] - x[pairs[:, 1]], axis=1)
     d = np.linalg.norm(deformed[pairs[:, 0]] - deformed[pairs[:, 1]], axis=1)
-    rest = t.setup.rest_lengths(d, 1.0)
-    moving = (t.springs.kinds == EDGE) & (np.abs(rest / t.rest_target - 1) > 1e-6)
+    rest = t.setup.rest_lengths(network, d, 1.0)
+    moving = (network.springs.kinds == EDGE) & (np.abs(rest / network.rest_target - 1) > 1e-6)
     return float(np.sqrt(np.mean(((length - rest) / rest)[moving] ** 2)))
 
 
 def solve_from(t: Transfer, case, start: np.ndarray):
-    """Solve ``case`` starting from ``start`` and nothing else."""
-    t._start_candidates = lambda *candidates: {"forced": start}
+    """Solve ``case`` starting from ``start`` and nothing else.
+
+    The solver starts from the lowest-energy of its candidates (the gradient transfer, a warm
+    start), so its minimisation is given ``start`` as the only one; the held vertices stay at
+    the gradient transfer and parts that nothing holds are placed onto it, as in its own solve.
+    """
+    minimize = t._minimize
+
+    def forced(problem, shape, guess, initial, carried, info):
+        free = problem.region.free
+        given = np.where(free[:, None], start, guess)
+        positions = minimize(problem, shape, given, None, None, info)
+        info.start = "forced"
+        return t.setup.place_floating(positions, guess, free)
+
+    t._minimize = forced
     try:
         return t.solve(case.source_deformed)
     finally:
-        del t._start_candidates
+        del t._minimize
+
+
+@contextlib.contextmanager
+def built_preconditioners():
+    """The spring preconditioners built meanwhile, in order (a solve builds its own first,
+    then the inversion repair's)."""
+    built = []
+    build = equilibrium_problems.spring_preconditioner
+
+    def record(*args):
+        built.append(build(*args))
+        return built[-1]
+
+    equilibrium_problems.spring_preconditioner = record
+    try:
+        yield built
+    finally:
+        equilibrium_problems.spring_preconditioner = build
 
 
 def row(*cells) -> str:
@@ -69,7 +162,7 @@ def guess_experiment() -> None:
     print(row("case", "start", "iterations", "solve s", "relative residual at start"))
     print(row(*["---"] * 5))
     for case in real_cases():
-        t = Transfer(case.source_rest, case.target_rest, case.faces, max_iterations=5000)
+        t = seed_transfer(case, max_iterations=5000)
         dg = t.solve(case.source_deformed, method="deformation_gradient").positions
         offset = t.solve(case.source_deformed, method="offset").positions
         for name, start in (
@@ -94,7 +187,7 @@ def regularization_experiment() -> None:
     print(
         row(
             "case",
-            "c",
+            "c (seed's unit)",
             "iterations",
             "solve s",
             "eq. 1 edge-length RMS gap",
@@ -105,12 +198,10 @@ def regularization_experiment() -> None:
     print(row(*["---"] * 7))
     for case in real_cases():
         for c in (0.0, 0.01, 0.03, 0.1, 0.3):
-            t = Transfer(
-                case.source_rest,
-                case.target_rest,
-                case.faces,
-                regularization=c,
-                tolerance=1e-5,
+            t = seed_transfer(
+                case,
+                c,
+                tolerance=TIGHT_TOLERANCE,
                 max_iterations=20000,
                 repair_inversions=False,
             )
@@ -156,7 +247,7 @@ def stiffness_experiment() -> None:
     for case in real_cases():
         runs = {}
         for k in ("deformed", "target"):
-            t = Transfer(case.source_rest, case.target_rest, case.faces, stiffness=k)
+            t = seed_transfer(case, stiffness=k)
             runs[k] = t.solve(case.source_deformed)
         gap = np.linalg.norm(runs["deformed"].positions - runs["target"].positions, axis=1)
         print(
@@ -171,7 +262,7 @@ def stiffness_experiment() -> None:
 
 
 def struts_experiment() -> None:
-    print(row("case", "c", "struts", "error mean / max", "inverted", "iterations"))
+    print(row("case", "c (seed's unit)", "struts", "error mean / max", "inverted", "iterations"))
     print(row(*["---"] * 6))
     cases = procedural((2_000, 10_000)) + [
         c for c in makehuman(targets=(1,)) if " wave " in c.name or "mouth-open" in c.name
@@ -179,13 +270,11 @@ def struts_experiment() -> None:
     for case in cases:
         for c in (0.0, 0.03):
             for internal in (True, False):
-                t = Transfer(
-                    case.source_rest,
-                    case.target_rest,
-                    case.faces,
+                t = seed_transfer(
+                    case,
+                    c,
                     internal=internal,
-                    regularization=c,
-                    tolerance=1e-5,
+                    tolerance=TIGHT_TOLERANCE,
                     max_iterations=20000,
                 )
                 r = t.solve(case.source_deformed)
@@ -216,14 +305,24 @@ def preconditioner_experiment() -> None:
         "all springs": lambda k, r, h: np.ones(len(k), bool),
     }
     for case in real_cases():
-        t = Transfer(case.source_rest, case.target_rest, case.faces)
+        t = seed_transfer(case)
+        whole = t.setup.whole_network
+        floor = 1e-3 * t.edge_scale
         for name, pick in choices.items():
-            inside = pick(t.springs.kinds, t.rest_target, t.edge_scale)
-            t.setup.preconditioner_weights = np.where(inside, 1.0 / t.rest_target, 0.0)
-            t._fixed_sets.clear()
-            t.solve(case.source_deformed)
-            r = t.solve(case.source_deformed)
-            factor = next(iter(t._fixed_sets.values())).preconditioner
+            inside = pick(whole.springs.kinds, whole.rest_target, t.edge_scale)
+            # The whole network is the setup's, kept once built: swapped for one whose factor
+            # holds the picked springs (at the energy's own constants: only which ones counts).
+            t.setup._whole = dataclasses.replace(
+                whole,
+                preconditioner_weights=np.where(
+                    inside, 1.0 / np.maximum(whole.rest_target, floor), 0.0
+                ),
+            )
+            t.forget_shapes()  # the preconditioners kept were built from the previous choice
+            with built_preconditioners() as built:
+                t.solve(case.source_deformed)
+            r = t.solve(case.source_deformed)  # the factor kept: the solve alone is timed
+            factor = built[0] if built else None
             fill = getattr(getattr(factor, "__self__", None), "fill", "")
             print(row(case.name, name, fill, r.info.iterations, f"{r.info.seconds['solve']:.2f}"))
 
@@ -232,7 +331,7 @@ def cascade_experiment() -> None:
     print(row("case", "start", "coarse vertices", "coarse s", "fine iterations", "fine s"))
     print(row(*["---"] * 6))
     for case in procedural((50_000,)) + makehuman(targets=(1,), expressions=False):
-        t = Transfer(case.source_rest, case.target_rest, case.faces)
+        t = seed_transfer(case)
         t.solve(case.source_deformed)
         base = t.solve(case.source_deformed)
         print(
@@ -250,8 +349,13 @@ def cascade_experiment() -> None:
         p = None
         for level in levels:
             p = level.prolongation if p is None else p @ level.prolongation
-            coarse = Transfer(
-                case.source_rest[level.vertices], case.target_rest[level.vertices], level.triangles
+            coarse = seed_transfer(
+                SimpleNamespace(
+                    name=f"{case.name}, {len(level.vertices)} vertices",
+                    source_rest=case.source_rest[level.vertices],
+                    target_rest=case.target_rest[level.vertices],
+                    faces=level.triangles,
+                )
             )
             start = time.perf_counter()
             rc = coarse.solve(case.source_deformed[level.vertices])
@@ -275,7 +379,7 @@ def repair_experiment() -> None:
     print(row(*["---"] * 5))
     cases = ict(subjects=(0, 2), expressions=(0, 5, 7, 8)) + makehuman(targets=(1,), poses=False)
     for case in cases:
-        t = Transfer(case.source_rest, case.target_rest, case.faces)
+        t = seed_transfer(case)
         for repair in (False, True):
             r = t.solve(case.source_deformed, repair_inversions=repair)
             mean, worst = errors(t, r.positions, case.reference)

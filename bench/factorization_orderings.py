@@ -23,6 +23,7 @@ import scipy.sparse.linalg as spla
 from cases import ict, makehuman, procedural
 
 from solver import Transfer
+from solver.gradient_ambiguity import whole_region
 from solver.sparse_factorization import FactorizedSPD
 from solver.spring_energy import FreeLayout, SpringEnergy
 
@@ -57,14 +58,26 @@ ORDERINGS = {
 
 
 def matrices(case, hessian: bool):
-    t = Transfer(case.source_rest, case.target_rest, case.faces, multigrid=False)
+    """The matrices the seed's whole-mesh equilibrium factorises (``equilibrium="everywhere"``:
+    every vertex free, every spring), built as the solver builds them."""
+    t = Transfer(
+        case.source_rest, case.target_rest, case.faces, multigrid=False, equilibrium="everywhere"
+    )
+    setup = t.setup
+    network = setup.whole_network
     free = np.ones(t.n_vertices, dtype=bool)
-    weight = t.options.regularization * t.regularization_unit
-    layout = FreeLayout(t.springs.pairs, free, t.target_rest, quadratic=t.laplacian_dg)
-    lap = layout.laplacian(t.preconditioner_weights[layout.spring_index], weight)
+    # The gradient term over every triangle at the options' weight, in the regulariser's unit
+    # (solver.equilibrium_problems). The factor's pattern, which decides fill and time, is
+    # the same for any weights; so the springs are taken at the preconditioner's own weights
+    # (1/r of the target) rather than at one shape's constants.
+    region = whole_region(setup.gradient, ~free, t.options.regularization)
+    _, quadratic = setup.quadratic(region)
+    unit = setup.regularization_unit
+    layout = FreeLayout(network.pairs, free, t.target_rest, quadratic=quadratic)
+    lap = layout.laplacian(network.preconditioner_weights[layout.spring_index], unit)
     shift = 1e-6 * float(lap.diagonal().mean())
     yield "spring Laplacian", lap + sp.identity(lap.shape[0]) * shift, t.target_rest, 1
-    dg = t.laplacian_dg
+    dg = setup.laplacian_dg
     yield (
         "gradient Laplacian",
         dg + sp.identity(dg.shape[0]) * 1e-6 * dg.diagonal().mean(),
@@ -72,15 +85,16 @@ def matrices(case, hessian: bool):
         1,
     )
     if hessian and t.n_vertices < 15_000:
-        rest = t.setup.rest_lengths(
+        rest = setup.rest_lengths(
+            network,
             np.linalg.norm(
-                case.source_deformed[t.springs.pairs[:, 0]]
-                - case.source_deformed[t.springs.pairs[:, 1]],
+                case.source_deformed[network.pairs[:, 0]]
+                - case.source_deformed[network.pairs[:, 1]],
                 axis=1,
             ),
             1.0,
         )
-        energy = SpringEnergy(layout, rest, 1.0 / np.maximum(rest, 1e-3 * t.edge_scale), weight)
+        energy = SpringEnergy(layout, rest, 1.0 / np.maximum(rest, 1e-3 * t.edge_scale), unit)
         h = energy.hessian(t.target_rest)
         yield (
             "spring Hessian (3n)",
