@@ -195,6 +195,14 @@ FRAME_CONSTANTS = (
         ("SOURCE_SMOOTHING_SHARE", "RAMP_DEGREES_PER_LENGTH", "JOINT_REACH"),
     ),
 )
+EQUILIBRIUM_CONSTANTS = (
+    (
+        "solver.gradient_ambiguity",
+        ("AMBIGUITY_SEED", "AMBIGUITY_RAMP", "REGION_RINGS", "TRUSTED_WEIGHT"),
+    ),
+    ("solver.transfer_options", ("DEFAULT_REGULARIZATION", "DEFAULT_TOLERANCE")),
+    ("solver.inversion_repair", ("BOOSTED_RINGS", "PATCH_RINGS")),
+)
 WORKER_CONSTANTS = (("blender_data.parallel_solves", ("WORKER_BYTES_PER_VERTEX", "MEMORY_SHARE")),)
 
 
@@ -224,7 +232,10 @@ def documents(api, batch) -> dict[Path, dict[str, str]]:
     """Each document's generated parts: {path: {part name: text}}."""
     process = ("batch.PROCESS_BYTES", batch.PROCESS_BYTES, inspect.getsource(batch))
     return {
-        ROOT / "docs" / "solver.md": {"frame constants": constants_table(api, FRAME_CONSTANTS)},
+        ROOT / "docs" / "solver.md": {
+            "frame constants": constants_table(api, FRAME_CONSTANTS),
+            "equilibrium constants": constants_table(api, EQUILIBRIUM_CONSTANTS),
+        },
         ROOT / "docs" / "scale-out.md": {
             "worker memory": constants_table(api, WORKER_CONSTANTS, [process])
         },

@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .matrices_3x3 import inverse_3x3, scale_rotations
-from .mesh_geometry import triangle_edges
+from .matrices_3x3 import inverse_3x3, rotation_axis_matrices
+from .mesh_geometry import cross, triangle_edges
 from .mesh_topology import any_corner
 from .multigrid import MultigridPreconditioner, conjugate_gradients
 from .sparse_factorization import FactorizedSPD
@@ -26,7 +26,7 @@ from .spring_energy import TriangleBlocks
 def triangle_frames(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """(t, 3, 3) matrices ``[e1, e2, n]`` (as columns) with ``n = e1 x e2 / sqrt|e1 x e2|``."""
     e1, e2 = triangle_edges(positions, triangles)
-    n = np.cross(e1, e2)  # triangle_normals, from the edges the frame needs anyway
+    n = cross(e1, e2)  # triangle_normals, from the edges the frame needs anyway
     scale = np.sqrt(np.maximum(np.linalg.norm(n, axis=1), 1e-300))
     return np.stack([e1, e2, n / scale[:, None]], axis=2)
 
@@ -71,14 +71,25 @@ class GradientPowers:
         u[reflect, :, 2] *= -1.0
         sigma[reflect, 2] *= -1.0
         self.rotation = u @ vt
-        self.vt = vt
         self.sigma = np.where(sigma > 1e-12, sigma, 1e-12)  # inverted triangles: stay finite
+        # What every power reuses (each slider move asks for one): the stretch's principal
+        # directions as projectors, and the rotation's angle with the cross-product matrix of
+        # its axis and that matrix's square (Rodrigues: R^p = I + sin(p a) K + (1 - cos(p a)) K^2).
+        self.projectors = vt[:, :, :, None] * vt[:, :, None, :]  # (t, 3 directions, 3, 3)
+        self.angle, self.axis_matrix = rotation_axis_matrices(self.rotation)
+        self.axis_square = self.axis_matrix @ self.axis_matrix
 
     def __call__(self, power: float) -> np.ndarray:
         if power == 1.0:
             return self.q
-        stretch = np.transpose(self.vt, (0, 2, 1)) @ (self.sigma[:, :, None] ** power * self.vt)
-        return scale_rotations(self.rotation, power) @ stretch
+        stretch = np.einsum("tj,tjik->tik", self.sigma**power, self.projectors)
+        theta = power * self.angle
+        rotation = (
+            np.eye(3)
+            + np.sin(theta)[:, None, None] * self.axis_matrix
+            + (1.0 - np.cos(theta))[:, None, None] * self.axis_square
+        )
+        return rotation @ stretch
 
 
 class GradientOperator:
@@ -92,8 +103,8 @@ class GradientOperator:
         self, positions: np.ndarray, triangles: np.ndarray, usable: np.ndarray | None = None
     ) -> None:
         e1, e2 = triangle_edges(positions, triangles)
-        cross = np.cross(e1, e2)  # triangle_normals, from the edges the scale needs anyway
-        double_area = np.linalg.norm(cross, axis=1)
+        normals = cross(e1, e2)  # triangle_normals, from the edges the scale needs anyway
+        double_area = np.linalg.norm(normals, axis=1)
         scale = np.sqrt(np.mean(np.einsum("ij,ij->i", e1, e1))) if len(e1) else 1.0
         self.valid = double_area > 1e-12 * scale**2
         if usable is not None:
@@ -101,7 +112,7 @@ class GradientOperator:
         self.n_degenerate = int(np.count_nonzero(~self.valid))
         t = np.flatnonzero(self.valid)
         tri = triangles[t]
-        normal = cross[t] / double_area[t, None]
+        normal = normals[t] / double_area[t, None]
         corners = positions[tri]
         rows, cols, vals = [], [], []
         # (t_valid, corner, axis): the gradient of each corner's hat function, the blocks of
@@ -111,7 +122,7 @@ class GradientOperator:
         for k in range(3):
             # Gradient of the hat function of corner k: n x (opposite edge) / (2 area).
             opposite = corners[:, (k + 2) % 3] - corners[:, (k + 1) % 3]
-            grad = np.cross(normal, opposite) / double_area[t, None]
+            grad = cross(normal, opposite) / double_area[t, None]
             self.hat_gradients[:, k] = grad
             for axis in range(3):
                 rows.append(3 * np.arange(len(t)) + axis)
@@ -152,22 +163,26 @@ class GradientOperator:
         """Right side ``G^T A D`` for per-triangle target Jacobians ``J_t`` (t_valid, 3, 3).
 
         Row ``k`` of ``J_t`` is the wanted gradient of coordinate ``k``, kept in the plane;
-        ``weights`` and ``rows`` as for :meth:`laplacian`.
+        ``weights`` and ``rows`` as for :meth:`laplacian_blocks`. Each corner gets its hat
+        gradient against the wanted gradients; the hat gradients lie in the triangle's plane,
+        so projecting the wanted gradients onto it first changes nothing.
         """
         area = self.area if weights is None else self.area * weights
         if rows is None:
-            wanted = self.tangent_projector @ np.transpose(target_jacobians, (0, 2, 1))
-            wanted *= area[:, None, None]
+            wanted = np.transpose(target_jacobians, (0, 2, 1)) * area[:, None, None]
             return self.matrix.T @ wanted.reshape(-1, 3)
-        wanted = self.tangent_projector[rows] @ np.transpose(target_jacobians[rows], (0, 2, 1))
-        wanted *= area[rows, None, None]
-        # Each corner gets its hat gradient against the wanted gradients: (t, corner, coord).
-        per_corner = np.einsum("tka,tac->tkc", self.hat_gradients[rows], wanted)
+        g, corners, jac, area = (
+            self.hat_gradients[rows],
+            self.corners[rows],
+            target_jacobians[rows],
+            area[rows],
+        )
+        per_corner = (g @ np.transpose(jac, (0, 2, 1))) * area[:, None, None]
         n = self.matrix.shape[1]
-        corners = self.corners[rows].ravel()
         flat = per_corner.reshape(-1, 3)
+        where = corners.ravel()
         return np.stack(
-            [np.bincount(corners, weights=flat[:, c], minlength=n) for c in range(3)], axis=1
+            [np.bincount(where, weights=flat[:, c], minlength=n) for c in range(3)], axis=1
         )
 
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .deformation_gradient import GradientOperator
-from .mesh_geometry import triangle_edges
+from .mesh_geometry import cross, triangle_edges
 from .mesh_topology import PolygonMesh, all_corners
 
 # A triangle whose transferred gradient changes by more than this (Frobenius norm) when taken
@@ -81,9 +81,9 @@ def own_rotations(
             e1, e2 = triangle_edges(positions, triangles[rows])
             length = np.sqrt(np.einsum("ij,ij->i", e1, e1))
             u = e1 / length[:, None]
-            n = np.cross(e1, e2)
+            n = cross(e1, e2)
             n /= np.sqrt(np.einsum("ij,ij->i", n, n))[:, None]
-            v = np.cross(n, u)
+            v = cross(n, u)
             # The edges in the plane's own coordinates: (|e1|, 0) and (e2.u, e2.v).
             frames.append(
                 (u, v, n, length, np.einsum("ij,ij->i", e2, u), np.einsum("ij,ij->i", e2, v))
@@ -116,9 +116,26 @@ def own_rotations(
 def gradient_ambiguity(jacobians: np.ndarray, own: np.ndarray) -> np.ndarray:
     """(t,) ``|R J R^T - J|`` (Frobenius): how much each transferred gradient ``J`` changes when
     taken in its triangle's own frame ``R`` (:func:`own_rotations`) instead of the shared
-    one. Invariant under a rotation of the whole target."""
-    turned = own @ jacobians @ np.transpose(own, (0, 2, 1))
-    return np.sqrt(np.einsum("tij,tij->t", turned - jacobians, turned - jacobians))
+    one. Invariant under a rotation of the whole target.
+
+    For a rotation ``R`` that is ``|R J - J R|``, summed entry by entry here without forming
+    either product (a third of the time of two batched products).
+    """
+    r = own.reshape(-1, 9)
+    j = jacobians.reshape(-1, 9)
+    total = np.zeros(len(own))
+    for i in range(3):
+        for k in range(3):
+            entry = (
+                r[:, 3 * i] * j[:, k]
+                + r[:, 3 * i + 1] * j[:, 3 + k]
+                + r[:, 3 * i + 2] * j[:, 6 + k]
+                - j[:, 3 * i] * r[:, k]
+                - j[:, 3 * i + 1] * r[:, 3 + k]
+                - j[:, 3 * i + 2] * r[:, 6 + k]
+            )
+            total += entry * entry
+    return np.sqrt(total)
 
 
 def may_be_ambiguous(jacobians: np.ndarray) -> np.ndarray:

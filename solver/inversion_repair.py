@@ -29,6 +29,8 @@ from .prepared_shapes import PreparedShape
 from .solve_stages import keep_stage_answer, minimize_stage
 from .target_setup import TargetSetup
 
+# Rings of vertices around each flipped triangle where the gradient term takes the trusted
+# weight (or, in the second attempt, the vertices are held at the gradient transfer).
 BOOSTED_RINGS = 2
 # The repair solves this many rings around its boosted vertices, the rest of the region held
 # where the solve left it: the flips are local, and so is what mends them.

@@ -78,9 +78,9 @@ def rotation_angles(r: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip(cos, -1.0, 1.0))
 
 
-def scale_rotations(r: np.ndarray, factor: float | np.ndarray) -> np.ndarray:
-    """Rotations about the same axes by ``factor`` (one, or one per rotation) times the angle:
-    0 gives the identity, 1 the rotation, 0.5 half of it, 2 twice."""
+def rotation_axis_matrices(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Angles (radians) of (k, 3, 3) rotations and the cross-product matrices ``K`` of their
+    unit axes, so that ``R = I + sin(angle) K + (1 - cos(angle)) K^2`` (Rodrigues)."""
     angle = rotation_angles(r)
     axis = np.stack([r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]], 1)
     norm = np.linalg.norm(axis, axis=1)
@@ -92,9 +92,16 @@ def scale_rotations(r: np.ndarray, factor: float | np.ndarray) -> np.ndarray:
         axis[near_pi] = sym[np.arange(len(col)), :, col]
         norm[near_pi] = np.linalg.norm(axis[near_pi], axis=1)
     axis = axis / np.where(norm > 0, norm, 1.0)[:, None]
-    theta = factor * angle
     k = np.zeros_like(r)
     k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -axis[:, 2], axis[:, 1], -axis[:, 0]
     k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = axis[:, 2], -axis[:, 1], axis[:, 0]
+    return angle, k
+
+
+def scale_rotations(r: np.ndarray, factor: float | np.ndarray) -> np.ndarray:
+    """Rotations about the same axes by ``factor`` (one, or one per rotation) times the angle:
+    0 gives the identity, 1 the rotation, 0.5 half of it, 2 twice."""
+    angle, k = rotation_axis_matrices(r)
+    theta = factor * angle
     s, c = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
     return np.eye(3) + s * k + (1.0 - c) * (k @ k)

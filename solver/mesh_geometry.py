@@ -8,13 +8,24 @@ import numpy as np
 
 def triangle_edges(positions: np.ndarray, triangles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(t, 3) edges of each triangle from its first corner: ``e1 = p1 - p0``, ``e2 = p2 - p0``."""
-    c = positions[triangles]
-    return c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]
+    # Three gathers of rows, a third of the time of one gather of (t, 3, 3) corners.
+    first = positions[triangles[:, 0]]
+    return positions[triangles[:, 1]] - first, positions[triangles[:, 2]] - first
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(k, 3) cross products, as ``np.cross`` computes them (the same values) at a fraction
+    of its cost on many short vectors."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 def triangle_normals(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     """(t, 3) unnormalised triangle normals ``e1 x e2`` (their length is twice the area)."""
-    return np.cross(*triangle_edges(positions, triangles))
+    return cross(*triangle_edges(positions, triangles))
 
 
 def spring_lengths(positions: np.ndarray, pairs: np.ndarray) -> np.ndarray:

@@ -21,9 +21,12 @@ from .input_checks import (
     check_whole_number,
 )
 
-# bench/stopping_rule.py: the loosest with every vertex within 1% of an edge of a solve run
-# far tighter, on every case measured.
+# The stopping rule's default share of the target's size: within a few hundredths of a mean
+# edge of a solve run as far as round-off allows, on every case bench/stopping_rule.py
+# measures but one that crosses a saddle after a plateau.
 DEFAULT_TOLERANCE = 3e-6
+# The gradient term's weight where the gradients are ambiguous, in edge-spring units: steadies
+# the soft modes distance springs cannot hold (bench/energy_ablations.py).
 DEFAULT_REGULARIZATION = 0.2
 STIFFNESS_CHOICES = ("deformed", "target")
 SOLVER_CHOICES = ("lbfgs", "newton")
