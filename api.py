@@ -299,7 +299,8 @@ def transfer_shape_key(
     keep_static : bool, default True
         Vertices the source does not move keep their target positions exactly.
     pin_group : str, optional
-        A target vertex group held at the target's rest shape (partial weights hold softly).
+        A target vertex group held at the target's rest shape; a partial weight w keeps that
+        share of the vertex where the target has it (it moves 1 - w of the way).
     mask_group : str, optional
         A target vertex group the key is limited to (the key's ``vertex_group``).
     bending, internal : bool, default True

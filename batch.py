@@ -222,7 +222,10 @@ def build_parser(api) -> argparse.ArgumentParser:
     how.add_argument(
         "--pin-group",
         metavar="GROUP",
-        help="a vertex group of each target held at its rest shape (partial weights hold softly)",
+        help=(
+            "a vertex group of each target held at its rest shape (a weight w keeps that share "
+            "of the vertex where the target has it)"
+        ),
     )
     how.add_argument(
         "--mask-group",

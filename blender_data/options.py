@@ -37,9 +37,9 @@ class QualityPreset(NamedTuple):
         return f"{self.tolerance:.0e}".replace("e-0", "e-")
 
 
-# "balanced" is the solver's own default, within a few hundredths of an edge of a far tighter
-# solve on every case measured (bench/stopping_rule.py); "fast" is for previews and quick
-# looks, "precise" for a result that must not move when solved again.
+# "balanced" is the solver's own default, within 1% of an edge of a far tighter solve on every
+# case measured (bench/stopping_rule.py); "fast" is for previews and quick looks, "precise" for
+# a result that must not move when solved again.
 QUALITY_PRESETS: dict[str, QualityPreset] = {
     "fast": QualityPreset("Fast", 1e-4, 300),
     "balanced": QualityPreset("Balanced", DEFAULT_TOLERANCE, 1000),

@@ -67,7 +67,10 @@ class STRETCH_TRANSFER_PG_settings(bpy.types.PropertyGroup):
     )
     pin_group: StringProperty(
         name="Pin Group",
-        description="Target vertex group held at the target's rest shape (weights hold softly)",
+        description=(
+            "Target vertex group held at the target's rest shape; a weight w keeps that share "
+            "of the vertex where the target has it"
+        ),
     )
     mask_group: StringProperty(
         name="Mask Group",

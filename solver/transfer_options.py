@@ -21,9 +21,9 @@ from .input_checks import (
     check_whole_number,
 )
 
-# The stopping rule's default share of the target's size: within a few hundredths of a mean
-# edge of a solve run as far as round-off allows, on every case bench/stopping_rule.py
-# measures but one that crosses a saddle after a plateau.
+# The stopping rule's default share of the target's size: the loosest that leaves every vertex
+# of every case bench/stopping_rule.py measures within 1% of a mean edge of a solve run as far
+# as round-off allows.
 DEFAULT_TOLERANCE = 3e-6
 # The gradient term's weight where the gradients are ambiguous, in edge-spring units: steadies
 # the soft modes distance springs cannot hold (bench/energy_ablations.py).
