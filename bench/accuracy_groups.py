@@ -92,9 +92,9 @@ def compare(before_path: str, after_path: str) -> None:
             order.setdefault(subgroup(name, row["group"]), []).append(name)
     print(
         "| group | cases | before | after | start | worst before / start | worst after / start "
-        "| iterations before / after |"
+        "| iterations before / after | inverted triangles before / after / start |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for group, names in order.items():
 
         def values(rows, key, names=names):
@@ -106,7 +106,9 @@ def compare(before_path: str, after_path: str) -> None:
             f"{statistics.mean(s):.4f} | {max(x / y for x, y in zip(b, s, strict=True)):.3f} | "
             f"{max(x / y for x, y in zip(a, s, strict=True)):.3f} | "
             f"{statistics.median(values(before, 'iterations')):.0f} / "
-            f"{statistics.median(values(after, 'iterations')):.0f} |"
+            f"{statistics.median(values(after, 'iterations')):.0f} | "
+            f"{sum(values(before, 'inverted'))} / {sum(values(after, 'inverted'))} / "
+            f"{sum(values(after, 'inverted_start'))} |"
         )
 
 

@@ -4,10 +4,11 @@
     .venv/bin/python bench/bench_preview_gap.py
 
 A drag from ratio 1 down to 0.5 in steps of 0.05, as the interactive worker solves it: each
-move a preview (tolerance 1e-3, no inversion repair) started from the previous move's result,
-then the refinement at the default quality started from the preview. Printed per case: the
-largest vertex gap (mean edge lengths) between preview and refinement, and between preview
-and the same no-repair solve run on to 1e-7, as median and maximum over the moves.
+move a preview (the Fast preset's tolerance 1e-4, no inversion repair) started from the
+previous move's result, then the refinement at the default quality started from the preview.
+Printed per case: the largest vertex gap (mean edge lengths) between preview and refinement,
+and between preview and the same no-repair solve run on to 1e-7, as median and maximum over
+the moves.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ def main() -> None:
         for ratio in RATIOS:
             carried = dict(initial=result.positions, previous=result)
             preview = t.solve(
-                deformed, ratio=ratio, tolerance=1e-3, repair_inversions=False, **carried
+                deformed, ratio=ratio, tolerance=1e-4, repair_inversions=False, **carried
             )
             after = dict(initial=preview.positions, previous=preview)
             tight = t.solve(deformed, ratio=ratio, tolerance=1e-7, repair_inversions=False, **after)

@@ -9,7 +9,7 @@ and up to 1.5, and a few large jumps. Each move goes through ``api.set_ratio``, 
 the slider's update calls: read the meshes, look up the cached ``Transfer``, warm-start the
 solve from the key's current shape, write the key. Reported per move: wall time, the solver's
 share (``info.seconds['total']``), the adapter's share (the rest: reading, cache lookup,
-writing), and the solver's iterations. The goal is under 0.1 s per move. Also measured: with
+writing), and the solver's iterations. The goal is under 0.05 s per move. Also measured: with
 a user interface the solve runs in a worker thread; "UI gap" is the longest the main thread
 was kept waiting meanwhile (NumPy and SciPy release the GIL for their heavy work). And the
 same drag as the worker solves it: each move as a quick preview (``plan_ratio(...,
@@ -211,7 +211,7 @@ def main() -> int:
             "blender": bpy.app.version_string,
             "numpy": np.__version__,
         },
-        "goal_s_per_move": 0.1,
+        "goal_s_per_move": 0.05,
         "results": results,
     }
     args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -366,10 +366,13 @@ class Transfer:
                 positions, inverted = self._equilibrium(
                     shape, held, guess, guess_inverted, initial, previous, info, repair_inversions
                 )
+        if positions is guess:  # the result's guess stays the gradient transfer as it came
+            positions = np.array(guess, copy=True)
         positions[setup.loose] = shape.guide[setup.loose]
         if soft.any():
             # A soft pin of weight w keeps that share of the vertex at the target's shape.
-            positions = setup.target_rest + (1.0 - pins)[:, None] * (positions - setup.target_rest)
+            rest = setup.target_rest[soft]
+            positions[soft] = rest + (1.0 - pins[soft])[:, None] * (positions[soft] - rest)
         if guess is None or soft.any():
             info.inverted_triangles = setup.count_inverted(positions, shape)
         else:
