@@ -219,3 +219,20 @@ def test_an_expression_on_a_lowered_head_leaves_the_body_exactly_still(makehuman
     still = np.all(case.source_deformed == case.source_rest, axis=1)
     assert still.sum() > 10_000
     assert np.array_equal(result.positions[still], case.target_rest[still])
+
+
+def test_a_hand_pinned_at_half_weight_moves_half_its_free_motion(makehuman_transfers):
+    """MakeHuman's wave: the raised hand, every vertex at weight 0.5, moves half of what it
+    moves unpinned (it used to stay where a hard pin holds it), the rest of the body as free."""
+    d, transfers = makehuman_transfers
+    t = transfers[1]
+    rest = d["rest"][1].astype(np.float64)
+    hand = rest[:, 0] < -4.0  # the character's right hand and wrist
+    weights = np.where(hand, 0.5, 0.0)
+    free = t.solve(d["posed"][0, 1]).positions
+    held = t.solve(d["posed"][0, 1], pinned=weights).positions
+    motion = np.linalg.norm(free[hand] - rest[hand], axis=1)
+    assert motion.mean() > 5.0  # the hand is raised: decimetres
+    moved = np.linalg.norm(held[hand] - rest[hand], axis=1)
+    np.testing.assert_allclose(moved, 0.5 * motion, rtol=1e-9)
+    np.testing.assert_array_equal(held[~hand], free[~hand])
