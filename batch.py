@@ -658,6 +658,7 @@ def _figures(info) -> dict:
         "inverted_triangles": info.inverted_triangles,
         "converged": info.converged,
         "warm_started": info.warm_started,
+        "mirrored": info.mirrored,
     }
 
 

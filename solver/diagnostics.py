@@ -46,6 +46,8 @@ class TransferInfo:
     gradients and offsets were taken in ("local": the target's own, see
     :mod:`solver.local_frames`); ``turned_triangles`` and ``largest_turn_degrees`` say how
     much of the target was found turned from the source's rest, and by how much at most.
+    ``mirrored`` says that the target is a mirror image of the source (inside out under their
+    shared faces), so the result is the mirror image of the transfer onto its reflection.
     """
 
     method: str
@@ -79,6 +81,7 @@ class TransferInfo:
     soft_pinned_vertices: int = 0
     loose_vertices: int = 0
     parts: int = 1
+    mirrored: bool = False
     springs: dict[str, int] = field(default_factory=dict)
     zero_length_springs: int = 0
     degenerate_polygons: int = 0

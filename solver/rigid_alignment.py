@@ -19,9 +19,6 @@ class RigidMotion:
     def apply(self, points: np.ndarray) -> np.ndarray:
         return self.scale * points @ self.rotation.T + self.translation
 
-    def apply_to_vectors(self, vectors: np.ndarray) -> np.ndarray:
-        return self.scale * vectors @ self.rotation.T
-
 
 def fit_rigid(
     source: np.ndarray,
@@ -57,6 +54,29 @@ def fit_rigid(
         var = float(w @ np.einsum("ij,ij->i", a, a))
         scale = float(sigma @ d) / var if var > 0 else 1.0
     return RigidMotion(rotation, mu_t - scale * rotation @ mu_s, scale)
+
+
+# A map whose smallest singular value is below this share of its largest flattens a direction
+# (a flat sheet): mirroring such a mesh is the same as turning it, so it is not a mirror image.
+FLAT_MAP = 0.05
+
+
+def is_mirror_image(source: np.ndarray, target: np.ndarray) -> bool:
+    """Whether ``target`` is a mirror image of ``source`` (corresponding points): the best
+    linear map from the one onto the other turns space inside out.
+
+    Under shared faces such a target is inside out: its triangles face the other way round
+    its volume. Flat meshes are never mirror images (a mirrored sheet is a turned one).
+    """
+    if len(source) < 4:
+        return False
+    a = source - source.mean(axis=0)
+    b = target - target.mean(axis=0)
+    linear = (b.T @ a) @ np.linalg.pinv(a.T @ a)
+    sigma = np.linalg.svd(linear, compute_uv=False)
+    if not sigma[0] > 0 or sigma[2] < FLAT_MAP * sigma[0]:
+        return False
+    return bool(np.linalg.det(linear) < 0)
 
 
 def align_parts(

@@ -46,6 +46,7 @@ from .inversion_repair import inverted_in, region_rows, repair_inversions
 from .local_frames import RotationField
 from .lru_cache import LRUCache
 from .prepared_shapes import PreparedShape, SourceShape
+from .rigid_alignment import is_mirror_image
 from .solve_stages import keep_stage_answer, minimize_stage
 from .target_setup import TargetSetup
 from .transfer_options import TransferOptions
@@ -57,6 +58,12 @@ METHODS = ("stretch", "deformation_gradient", "offset", "local_deformation_gradi
 # plain deformation gradient stays Sumner and Popovic's, in world axes.
 _LOCAL_METHODS = ("local_deformation_gradient",)
 CACHE_SIZE = 4  # entries of each cache: fixed sets, source shapes, preconditioners
+# The reflection a target that is a mirror image of the source is solved through.
+MIRROR = np.array([-1.0, 1.0, 1.0])
+MIRRORED_WARNING = (
+    "the target is a mirror image of the source (a negative scale?): it got the mirror image"
+    " of the transfer onto its reflection"
+)
 
 
 @dataclass
@@ -138,7 +145,6 @@ class Transfer:
 
     # The setup's, under the names they have on a Transfer (TargetSetup says what each holds).
     source_rest = _FromSetup()
-    target_rest = _FromSetup()
     options = _FromSetup()
     mesh = _FromSetup()
     triangles = _FromSetup()
@@ -172,6 +178,11 @@ class Transfer:
         start = time.perf_counter()
         source_rest = check_positions("source_rest", source_rest)
         target_rest = check_positions("target_rest", target_rest, len(source_rest))
+        # A mirror image of the source (inside out under their shared faces) is solved as the
+        # mirror image of the transfer onto its reflection, which faces the source's way.
+        self.mirrored = is_mirror_image(source_rest, target_rest)
+        if self.mirrored:
+            target_rest = target_rest * MIRROR
         options = TransferOptions(
             bending=bending,
             internal=internal,
@@ -211,6 +222,7 @@ class Transfer:
         """
         other = object.__new__(type(self))
         other.setup = self.setup
+        other.mirrored = self.mirrored
         other._start_caches()
         other.setup_seconds = 0.0
         return other
@@ -220,6 +232,13 @@ class Transfer:
     @property
     def n_vertices(self) -> int:
         return self.setup.n_vertices
+
+    @property
+    def target_rest(self) -> np.ndarray:
+        """The target reference mesh as given (the setup holds its reflection when the target
+        is a mirror image of the source: ``mirrored``)."""
+        rest = self.setup.target_rest
+        return rest * MIRROR if self.mirrored else rest
 
     @property
     def frames(self) -> RotationField:
@@ -303,6 +322,13 @@ class Transfer:
         pins = check_pins(pinned, self.n_vertices)
         if initial is not None:
             initial = check_positions("initial", initial, self.n_vertices)
+        if self.mirrored:  # the setup solves the target's reflection
+            if initial is not None:
+                initial = initial * MIRROR
+            if previous is not None and previous.guess is not None:
+                previous = TransferResult(
+                    previous.positions * MIRROR, previous.info, previous.guess * MIRROR
+                )
         tolerance = setup.options.tolerance if tolerance is None else check_tolerance(tolerance)
         if max_iterations is None:
             max_iterations = setup.options.max_iterations
@@ -384,8 +410,14 @@ class Transfer:
             )
         if not np.all(np.isfinite(positions)):  # never hand NaN to a caller
             raise FloatingPointError("transfer produced non-finite positions")
+        guess = guess if method == "stretch" else None
+        if self.mirrored:
+            info.mirrored = True
+            info.warnings.append(MIRRORED_WARNING)
+            positions = positions * MIRROR
+            guess = None if guess is None else guess * MIRROR
         info.seconds["total"] = time.perf_counter() - t_start
-        return TransferResult(positions, info, guess if method == "stretch" else None)
+        return TransferResult(positions, info, guess)
 
     # -- pieces ---------------------------------------------------------------------------------
 

@@ -96,6 +96,23 @@ def test_world_transforms_are_honoured(scenes, api, heads):
     )
 
 
+def test_a_negative_scale_target_gets_the_key_its_unmirrored_mesh_gets(scenes, api, heads):
+    """A negative-scale object is a mirror image of the source in the world (inside out under
+    the shared faces). Its key, in its own local space, is the one the same mesh gets at positive
+    scale, so Blender shows it mirrored, as the object is."""
+    source, target = heads
+    plain = api.transfer_shape_key(source, "Smile", target, name="Plain")
+    target.scale = (-1.5, 1.5, 1.5)
+    scenes.bpy.context.view_layer.update()
+    mirrored = api.transfer_shape_key(source, "Smile", target, name="Mirrored")
+    assert mirrored.info.mirrored and not plain.info.mirrored
+    assert mirrored.info.inverted_triangles == 0
+    assert any("mirror image" in w for w in mirrored.warnings)  # the panel reports it
+    np.testing.assert_allclose(
+        scenes.key_positions(target, "Mirrored"), scenes.key_positions(target, "Plain"), atol=5e-3
+    )
+
+
 def test_key_from_another_object_matches_the_solver(scenes, api, heads):
     source, target = heads
     sculpted = scenes.copy_object(source, "HeadSculpt")

@@ -210,3 +210,32 @@ def test_the_stretch_starts_follow_the_rule_vertex_by_vertex(parent):
         expected = stretch_starts_one_by_one(tree, distance, ramp, reach)
         assert (expected != np.arange(chain.n)).any()
         np.testing.assert_array_equal(chain._stretch_starts(tree, distance), expected)
+
+
+def test_a_mirror_image_target_gets_the_mirror_image_of_the_transfer(limb):
+    """A target that is the source's mirror image (a negative-scale object) is inside out
+    under the shared faces: its springs would fold every triangle back. It is solved through
+    its reflection, so the answer is the mirrored transfer, to the bit, with nothing inverted."""
+    mirror = np.array([-1.0, 1.0, 1.0])
+    plain = Transfer(limb.source_rest, limb.target_rest, limb.faces).solve(limb.source_deformed)
+    t = Transfer(limb.source_rest, limb.target_rest * mirror, limb.faces)
+    mirrored = t.solve(limb.source_deformed)
+    assert mirrored.info.inverted_triangles == 0
+    assert mirrored.info.mirrored and not plain.info.mirrored
+    np.testing.assert_array_equal(mirrored.positions, plain.positions * mirror)
+    np.testing.assert_array_equal(t.target_rest, limb.target_rest * mirror)
+    # A warm start from the mirrored answer starts where that answer is.
+    again = t.solve(limb.source_deformed, previous=mirrored)
+    assert limb.relative_error(again.positions * mirror) < 0.02
+
+
+def test_a_flat_sheet_is_never_read_as_a_mirror_image():
+    """Mirroring a flat sheet is the same as turning it over: no reflection is needed."""
+    from solver.rigid_alignment import is_mirror_image
+
+    rng = np.random.default_rng(3)
+    sheet = np.column_stack([rng.random(200), rng.random(200), np.zeros(200)])
+    assert not is_mirror_image(sheet, sheet * [1.0, 1.0, -1.0])
+    blob = rng.random((200, 3))
+    assert is_mirror_image(blob, blob * [1.0, -1.0, 1.0])
+    assert not is_mirror_image(blob, blob @ np.diag([2.0, 1.0, 0.5]))
