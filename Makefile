@@ -1,7 +1,8 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 # `make demo`:     set up .venv (bpy 5.0, numpy, scipy) and run the built-in example into out/.
 # `make test`:     set up both Blender lanes and run everything: ruff, the extension zips
-#                  (build), pytest on Blender 5.0 and on 4.2 LTS (both install this platform's zip).
+#                  (build), every test on Blender 5.0, and on 4.2 LTS the tests that need Blender
+#                  (both lanes install this platform's zip; NumPy-only tests run once).
 # `make test-fast`: the tests that need neither Blender nor ../shared/data, in well under a minute.
 # `make build`:    the extension zips, one per platform, SciPy bundled, into build/.
 # `make pictures`: regenerate the README's pictures in docs/pictures/.
@@ -46,7 +47,8 @@ build: venv
 	@echo "--- extension zips (SciPy wheels for four platforms, Blender's builder)"
 	$(VENV50)/bin/python scripts/build_extension.py $(if $(OFFLINE),--offline)
 
-# The lanes run every test, tests/test_zip_install.py included (it needs `build`).
+# The 5.0 lane runs every test, tests/test_zip_install.py included (it needs `build`); the 4.2
+# lane only those marked `blender`, since the others never touch bpy and would run the same twice.
 # scripts/run_pytest.py is pytest without Python's shutdown, where the bpy 4.2 module crashes.
 test50: venv
 	@echo "--- pytest on Blender 5.0"
@@ -59,7 +61,7 @@ test-fast: venv
 
 test42: venv42
 	@echo "--- pytest on Blender 4.2 LTS"
-	$(VENV42)/bin/python scripts/run_pytest.py $(PYTEST_ARGS)
+	$(VENV42)/bin/python scripts/run_pytest.py $(PYTEST_ARGS) -m blender
 
 test-zip: build venv42
 	$(VENV50)/bin/python scripts/run_pytest.py $(PYTEST_ARGS) tests/test_zip_install.py

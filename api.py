@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
 
@@ -102,15 +103,18 @@ __all__ = [
     "check_frames",
     "check_output_paths",
     "check_targets",
+    "claim_outputs",
     "clear_cache",
     "compute_all_shape_keys",
     "compute_animation",
     "compute_shape_key",
     "default_workers",
+    "make_output_folders",
     "matching_shape_keys",
     "plan_all_shape_keys",
     "plan_ratio",
     "plan_shape_key",
+    "remove_empty_folders",
     "remove_temporary_files",
     "save_with_caches",
     "set_ratio",
@@ -540,6 +544,25 @@ def check_output_paths(paths: dict[str, str | os.PathLike]) -> None:
     for what, path in checked.items():
         require(output_files.path_problem(path, what))
     require(output_files.shared_path_problem(checked))
+
+
+def make_output_folders(paths: dict[str, str | os.PathLike]) -> list[Path]:
+    """Make the missing folders of the files a run writes (what each is, to its path), as a
+    farm's job would; returns those made, for :func:`remove_empty_folders` when the run fails."""
+    return output_files.make_folders({what: Path(path) for what, path in paths.items()})
+
+
+def remove_empty_folders(folders: Sequence[Path]) -> None:
+    """Remove the folders :func:`make_output_folders` made that are still empty."""
+    output_files.remove_empty_folders(folders)
+
+
+def claim_outputs(paths: dict[str, str | os.PathLike]) -> AbstractContextManager[None]:
+    """Hold the files a run writes (what each is, to its path) for this process while the
+    ``with`` block runs: another run writing one of them meanwhile is refused with
+    :class:`CannotWriteError`, and hidden files an earlier, killed run left beside them are
+    removed. The hold ends with the process, however it ends."""
+    return output_files.claimed({what: Path(path) for what, path in paths.items()})
 
 
 def save_with_caches(

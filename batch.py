@@ -29,7 +29,6 @@ import argparse
 import importlib
 import importlib.util
 import os
-import re
 import shutil
 import signal
 import subprocess
@@ -38,7 +37,7 @@ import tempfile
 import time
 import traceback
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -91,14 +90,10 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _frame_range(text: str) -> tuple[int, int]:
-    match = re.fullmatch(r"\s*(-?\d+)\s*(?:-\s*(-?\d+)\s*)?", text)
-    if match is None:
-        raise argparse.ArgumentTypeError(f"expected FIRST-LAST like 1-48, got {text!r}")
-    first = int(match.group(1))
-    last = int(match.group(2)) if match.group(2) is not None else first
-    if last < first:
-        raise argparse.ArgumentTypeError(f"the last frame {last} comes before the first {first}")
-    return first, last
+    try:
+        return job_files().frame_range(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def _worker_count(text: str) -> int:
@@ -264,9 +259,9 @@ def build_parser(api) -> argparse.ArgumentParser:
         "--workers",
         type=_worker_count,
         metavar="K",
-        help="solves at once: the keys of every target on K threads (default: every core, as far "
-        "as the memory holds); with --job --task all, up to K tasks at once, each in a process "
-        "of its own",
+        help="solves at once: the keys of every target on K threads; with --job --task all, up "
+        "to K tasks at once, each in a process of its own (default: every core; never more than "
+        "the cores, nor than the memory holds)",
     )
     out = parser.add_argument_group("output")
     out.add_argument(
@@ -339,6 +334,11 @@ def parse_arguments(api, arguments: list[str]) -> argparse.Namespace:
             raise BatchError(EXIT_USAGE, "--job needs --task N (or --task all) or --summary")
         if args.summary and args.task is not None:
             raise BatchError(EXIT_USAGE, "--summary goes without --task")
+        if args.report is not None and not args.summary:
+            raise BatchError(
+                EXIT_USAGE,
+                "--report goes with --summary: a task's report is named in the job file",
+            )
         return args
     for name in ("task", "skip_done", "summary"):
         if getattr(args, name):
@@ -436,6 +436,9 @@ class BatchRun:
         self.output_is_input = False
         self.written = False
         self.transfer_options = None  # api.TransferOptions, made from the arguments
+        self.claims = ExitStack()  # the files held while this run writes them
+        self.claimed: set[Path] = set()
+        self.read_digest: str | None = None  # of a job task's scene, taken before reading it
 
     def say(self, line: str) -> None:
         if not self.args.quiet:
@@ -457,7 +460,7 @@ class BatchRun:
         if not path.is_file():
             raise BatchError(EXIT_MISSING, f"no .blend file '{scene}'")
         try:
-            bpy.ops.wm.open_mainfile(filepath=str(path), load_ui=False)
+            bpy.ops.wm.open_mainfile(filepath=str(path), load_ui=False, use_scripts=False)
         except RuntimeError as error:
             raise BatchError(EXIT_MISSING, f"cannot read '{scene}': {_first_line(error)}") from None
         return str(path)
@@ -494,6 +497,13 @@ class BatchRun:
             for target in self.targets:
                 paths[f"point cache of '{target.name}'"] = self.cache_path(target)
         self.api.check_output_paths(paths)
+        self.claim({what: path for what, path in paths.items() if what != "report"})
+
+    def claim(self, paths: dict[str, Path]) -> None:
+        """Hold ``paths`` until the run and its report are done (api.claim_outputs)."""
+        new = {what: path for what, path in paths.items() if path not in self.claimed}
+        self.claims.enter_context(self.api.claim_outputs(new))
+        self.claimed.update(new.values())
 
     def cache_folder(self) -> Path:
         return (self.args.cache_dir or self.output.parent).resolve()
@@ -599,6 +609,13 @@ class BatchRun:
             f", the file it replaced kept as '{self.output.name}1'" if self.output_is_input else ""
         )
         self.say(f"Wrote '{self.output}'{backup}")
+
+    def written_files(self) -> list[Path]:
+        """The files this run wrote: the output and the point caches it plays."""
+        if not self.written:
+            return []
+        caches = [w.animation.cache for w in self.work if w.animation is not None]
+        return [self.output, *(Path(c.path) for c in caches if c is not None)]
 
     def discard(self) -> None:
         for work in self.work:
@@ -766,17 +783,32 @@ def run_once(bpy, api, args: argparse.Namespace, inside_blender: bool, task=None
     scene = None
     status = "failed"
     report_checked = False
+    made = []
     try:
+        wanted = {"output": args.output.resolve()}
+        if args.report is not None:
+            wanted["report"] = args.report.resolve()
+        made = api.make_output_folders(wanted)
+        for folder in made:
+            run_state.say(f"Made the folder '{folder}'")
         if args.report is not None:  # a report that cannot be written is not written
+            scene_path = args.scene or (bpy.data.filepath if inside_blender else None)
+            reads = {"input .blend file": Path(scene_path)} if scene_path else {}
+            problem = job_files().report_problem(args.report.resolve(), reads)
+            if problem is not None:
+                raise BatchError(EXIT_USAGE, problem)
             try:
                 with signals_blocked():
                     paths = {"output": args.output.resolve(), "report": args.report.resolve()}
                     api.check_output_paths(paths)
+                    run_state.claim(paths)
                     report_checked = True
             except api.CannotWriteError as error:
                 raise BatchError(EXIT_WRITE, str(error)) from None
         try:
             run_state.transfer_options = run_state.options()
+            if task is not None:  # what --skip-done compares: the scene as read, not as left
+                run_state.read_digest = job_files().file_digest(task.scene)
             scene = run_state.open_scene()
             output = run_state.output
             run_state.output_is_input = output.exists() and os.path.samefile(output, scene)
@@ -809,7 +841,8 @@ def run_once(bpy, api, args: argparse.Namespace, inside_blender: bool, task=None
     if report_checked:
         report = run_state.report(status, code, message, scene)
         if task is not None:
-            report["task"] = job_files().task_record(task)
+            written = run_state.written_files()
+            report["task"] = job_files().task_record(task, run_state.read_digest, written)
         try:
             api.write_report(args.report.resolve(), report)
         except OSError as error:
@@ -817,6 +850,9 @@ def run_once(bpy, api, args: argparse.Namespace, inside_blender: bool, task=None
             code = code or EXIT_WRITE
         except Interrupted:  # it came while the report was written: too late to stop anything
             pass
+    run_state.claims.close()
+    if code != EXIT_OK:
+        api.remove_empty_folders(made)
     return code
 
 
@@ -849,7 +885,7 @@ def run_job(bpy, api, args: argparse.Namespace) -> int:
         return EXIT_MISSING if error.missing else EXIT_USAGE
     processes = task_processes(api, args.workers, len(tasks)) if args.task == "all" else 1
     if processes > 1:
-        threads = max(1, (args.workers or os.cpu_count() or 1) // processes)
+        threads = max(1, min(args.workers or os.cpu_count() or 1, os.cpu_count() or 1) // processes)
         return run_tasks_in_processes(bpy, job, tasks, args, processes, threads)
     codes: dict[str, int] = {}
     for task in tasks:
@@ -901,13 +937,12 @@ PROCESS_BYTES = 2_000_000_000
 
 
 def task_processes(api, workers: int | None, tasks: int) -> int:
-    """How many tasks run at once, each in its own process: ``workers`` when given, else every
-    core as far as the memory holds a process each (a process runs one .blend at a time)."""
+    """How many tasks run at once, each in its own process: ``workers`` or every core, never
+    more than the cores, as far as the memory holds a process each (a process runs one .blend
+    at a time)."""
     if tasks < 2 or workers == 1:
         return 1
-    if workers is not None:
-        return min(workers, tasks)
-    cores = os.cpu_count() or 1
+    cores = min(workers or os.cpu_count() or 1, os.cpu_count() or 1)
     available = adapter(api, "parallel_solves").available_memory()
     if available is not None:
         cores = min(cores, max(1, available // PROCESS_BYTES))
@@ -940,7 +975,7 @@ def run_tasks_in_processes(bpy, job, tasks, args: argparse.Namespace, processes,
             time.sleep(0.05)
             for name, process in list(running.items()):
                 if process.poll() is not None:
-                    codes[name] = process.returncode
+                    codes[name] = process_exit_code(name, process.returncode)
                     del running[name]
     except Interrupted:
         for process in running.values():
@@ -951,9 +986,28 @@ def run_tasks_in_processes(bpy, job, tasks, args: argparse.Namespace, processes,
     return next((codes[t.name] for t in tasks if codes.get(t.name, EXIT_OK) != EXIT_OK), EXIT_OK)
 
 
+def process_exit_code(name: str, returncode: int) -> int:
+    """A task process's exit code as this run's: a process a signal ended (a crash, or a
+    SIGKILL) has no report and printed nothing, so say so, and count it as shells do."""
+    if returncode >= 0:
+        return returncode
+    number = -returncode
+    try:
+        what = signal.Signals(number).name
+    except ValueError:
+        what = f"signal {number}"
+    print(
+        f"{PROGRAM}: error: task '{name}': its process was ended by {what} (exit "
+        f"{EXIT_INTERRUPTED + number}); its outputs are as they were before it",
+        file=sys.stderr,
+        flush=True,
+    )
+    return EXIT_INTERRUPTED + number
+
+
 def task_command(bpy, job, task, args: argparse.Namespace, threads: int) -> list[str]:
     """The command line that runs one task of ``job`` in a new process, as this one runs."""
-    own = ["--job", str(job.path), "--task", task.name, f"--workers={threads}"]
+    own = ["--job", str(job.path), f"--task={task.name}", f"--workers={threads}"]
     own += ["--quiet"] if args.quiet else []
     blender = getattr(bpy.app, "binary_path", "")
     if blender:  # Blender itself: a background Blender with this script
@@ -963,8 +1017,18 @@ def task_command(bpy, job, task, args: argparse.Namespace, threads: int) -> list
 
 def job_summary(api, job, args: argparse.Namespace) -> int:
     """Every task's report merged: printed, and written to ``--report`` when given."""
-    merged = job_files().summary(job)
+    jobs = job_files()
+    merged = jobs.summary(job)
     if args.report is not None:
+        reads = {"job file": job.path}
+        for task in job.tasks:
+            reads[f"scene of task '{task.name}'"] = task.scene
+            reads[f"output of task '{task.name}'"] = task.output
+            reads[f"report of task '{task.name}'"] = task.report
+        problem = jobs.report_problem(args.report.resolve(), reads)
+        if problem is not None:
+            print(f"{PROGRAM}: error: {problem}", file=sys.stderr, flush=True)
+            return EXIT_USAGE
         try:
             api.check_output_paths({"report": args.report.resolve()})
             api.write_report(args.report.resolve(), merged)

@@ -32,6 +32,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -68,6 +69,8 @@ TASK_FIELDS: dict[str, str] = {
     "report": "path",
 }
 REQUIRED_FIELDS = ("scene", "source", "target", "output")
+# A report is JSON: any other name is taken for a file the user meant to keep.
+REPORT_SUFFIX = ".json"
 # batch.py spells the key name option --name (the task's own "name" is its name in the job).
 OPTION_OF_FIELD = {"key_name": "name"}
 
@@ -133,8 +136,8 @@ class JobTask:
                 else:
                     out += [option, *names]
             elif kind == "frames":
-                first, last = _frame_pair(value)
-                out += [option, f"{first}-{last}"]
+                first, last = frame_range(value)
+                out.append(f"{option}={first}-{last}")  # "=": a negative first frame
             elif kind == "path":
                 out += [option, str(self.path(name))]
             else:
@@ -160,7 +163,7 @@ class Job:
         """A task by its name, or by its 0-based index in the file."""
         if selector in self.by_name:
             return self.by_name[selector]
-        if selector.lstrip("-").isdigit():
+        if re.fullmatch("-?[0-9]+", selector):
             index = int(selector)
             if 0 <= index < len(self.tasks):
                 return self.tasks[index]
@@ -196,10 +199,24 @@ def load_job(path: str | os.PathLike) -> Job:
     except (OSError, UnicodeDecodeError) as error:
         raise JobError(f"cannot read the job file '{path}': {error}", missing=True) from None
     try:
-        data = json.loads(text)
+        data = json.loads(text, object_pairs_hook=_fields_once(path))
     except json.JSONDecodeError as error:
         raise JobError(f"{path.name}: not JSON: {error}") from None
     return parse_job(data, path)
+
+
+def _fields_once(path: Path):
+    """A JSON object hook that refuses a field given twice (JSON keeps the last silently)."""
+
+    def fields(pairs: list[tuple[str, Any]]) -> dict:
+        seen: dict[str, Any] = {}
+        for key, value in pairs:
+            if key in seen:
+                raise JobError(f'{path.name}: the field "{key}" is given twice in one object')
+            seen[key] = value
+        return seen
+
+    return fields
 
 
 def parse_job(data: Any, path: Path) -> Job:
@@ -236,6 +253,9 @@ def parse_job(data: Any, path: Path) -> Job:
             if name == task.name:
                 raise JobError(f"{where}: task '{task.name}' comes after itself")
     _refuse_cycles(tasks, by_name, where)
+    _refuse_report_over_inputs(tasks, path)
+    _refuse_reads_without_after(tasks, by_name, where)
+    _refuse_shared_caches(tasks, where)
     outputs: dict[Path, str] = {}
     for task in tasks:
         for written in (task.output, task.report):
@@ -245,13 +265,95 @@ def parse_job(data: Any, path: Path) -> Job:
     return Job(path, tuple(tasks), by_name)
 
 
+def same_file(a: Path, b: Path) -> bool:
+    """Are ``a`` and ``b`` one file (one path, or links to one file)?"""
+    if os.path.normcase(os.path.abspath(a)) == os.path.normcase(os.path.abspath(b)):
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # either is not there yet: then only equal paths are one file
+        return False
+
+
+def report_problem(report: Path, reads: dict[str, Path]) -> str | None:
+    """Why a report may not be written at ``report`` (None if it may): it must end in ``.json``
+    and be none of the files the run or job reads (``reads``: what each is, to its path)."""
+    for what, path in reads.items():
+        if same_file(report, path):
+            return f"the report '{report}' is the {what}: give the report a file of its own"
+    if report.suffix.lower() != REPORT_SUFFIX:
+        return f"the report '{report}' is not a {REPORT_SUFFIX} file"
+    return None
+
+
+def _refuse_report_over_inputs(tasks: list[JobTask], path: Path) -> None:
+    """No task's report may be the job file, any task's scene, or not JSON."""
+    reads = {"job file": path}
+    reads.update({f"scene of task '{task.name}'": task.scene for task in tasks})
+    for task in tasks:
+        problem = report_problem(task.report, reads)
+        if problem is not None:
+            default = (
+                ""
+                if "report" in task.fields
+                else ' (the output with .json: name one with "report")'
+            )
+            raise JobError(f"{path.name}: task '{task.name}': {problem}{default}")
+
+
+def _refuse_reads_without_after(
+    tasks: list[JobTask], by_name: dict[str, JobTask], where: str
+) -> None:
+    """A task whose scene is another task's output must come after it (directly or not): on
+    several processes it would otherwise read that file before it is written, or half way."""
+
+    def before(task: JobTask) -> set[str]:
+        seen: set[str] = set()
+        waiting = list(task.after)
+        while waiting:
+            name = waiting.pop()
+            if name not in seen:
+                seen.add(name)
+                waiting += by_name[name].after
+        return seen
+
+    for task in tasks:
+        for other in tasks:
+            if other is not task and same_file(task.scene, other.output):
+                if other.name not in before(task):
+                    raise JobError(
+                        f"{where}: task '{task.name}' reads '{task.fields['scene']}', the output "
+                        f'of task \'{other.name}\': add "after": ["{other.name}"]'
+                    )
+
+
+def _refuse_shared_caches(tasks: list[JobTask], where: str) -> None:
+    """Point caches are named after the output (``<stem>.<target>.pc2``) in the cache folder:
+    two tasks with one stem and one folder would each play whichever was written last."""
+    writers: dict[tuple[str, str], str] = {}
+    for task in tasks:
+        if not task.fields.get("frames") or task.fields.get("as_shape_keys"):
+            continue
+        folder = task.path("cache_dir") or task.output.parent
+        key = (os.path.normcase(os.path.abspath(folder)), task.output.stem.casefold())
+        other = writers.setdefault(key, task.name)
+        if other != task.name:
+            raise JobError(
+                f"{where}: tasks '{other}' and '{task.name}' both write point caches named "
+                f"'{task.output.stem}.*.pc2' into '{folder}': give one another \"cache_dir\" "
+                "or output name"
+            )
+
+
 def _parse_task(raw: Any, index: int, path: Path) -> JobTask:
     where = f"{path.name}: task {index}"
     if not isinstance(raw, dict):
         raise JobError(f"{where}: expected an object, got {type(raw).__name__}")
     name = raw.get("name", f"task-{index}")
-    if not isinstance(name, str) or not name or name.lstrip("-").isdigit():
-        raise JobError(f'{where}: "name" must be a non-empty string that is not a number')
+    if not isinstance(name, str) or not name.strip() or name.startswith("-") or name.isdigit():
+        raise JobError(
+            f'{where}: "name" must be a non-empty string, not a number, not starting with "-"'
+        )
     where = f"{path.name}: task '{name}'"
     after = raw.get("after", [])
     if isinstance(after, str):
@@ -293,26 +395,38 @@ def _type_problem(kind: str, value: Any) -> str | None:
         return None if ok else "must be a name or a non-empty list of names"
     if kind == "frames":
         try:
-            _frame_pair(value)
-        except (TypeError, ValueError):
-            return 'must be "FIRST-LAST" like "1-48", a frame number, or [FIRST, LAST]'
+            frame_range(value)
+        except ValueError as error:
+            return f"must be {FRAMES_HELP} or [FIRST, LAST] ({error})"
         return None
     raise AssertionError(kind)
 
 
-def _frame_pair(value: Any) -> tuple[int, int]:
+FRAMES_HELP = 'FIRST-LAST like "1-48" (frames may be negative: "-5--1"), or one frame'
+
+
+def frame_range(value: Any) -> tuple[int, int]:
+    """``(first, last)`` from ``"FIRST-LAST"``, one frame (a number or its text) or, in a job
+    file, ``[FIRST, LAST]``; raises ``ValueError`` naming what is wrong. The command line's
+    ``--frames`` and a task's ``"frames"`` both read frames with it."""
     if isinstance(value, int) and not isinstance(value, bool):
-        return value, value
-    if (
+        first = last = value
+    elif (
         isinstance(value, list)
         and len(value) == 2
         and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
     ):
-        return value[0], value[1]
-    if isinstance(value, str):
-        first, _, last = value.strip().partition("-")
-        return int(first), int(last or first)
-    raise TypeError(value)
+        first, last = value
+    elif isinstance(value, str) and (
+        match := re.fullmatch(r"\s*(-?[0-9]+)\s*(?:-\s*(-?[0-9]+)\s*)?", value)
+    ):
+        first = int(match.group(1))
+        last = first if match.group(2) is None else int(match.group(2))
+    else:
+        raise ValueError(f"expected {FRAMES_HELP}, got {json.dumps(value)}")
+    if last < first:
+        raise ValueError(f"the last frame {last} comes before the first {first}")
+    return first, last
 
 
 def _refuse_cycles(tasks: list[JobTask], by_name: dict[str, JobTask], where: str) -> None:
@@ -349,15 +463,34 @@ def file_digest(path: Path) -> str | None:
     return digest.hexdigest()
 
 
-def task_record(task: JobTask) -> dict:
+def file_record(path: Path) -> dict | None:
+    """A file's size and digest (None if it is not there or cannot be read)."""
+    try:
+        size = path.stat().st_size
+    except OSError:
+        return None
+    digest = file_digest(path)
+    return None if digest is None else {"size": size, "digest": digest}
+
+
+def task_record(task: JobTask, read: str | None, written: list[Path]) -> dict:
     """What a task's report says about the task, for ``--skip-done`` to compare against later:
-    its settings and its input's contents (named as the task names it, so that the record
-    reads the same wherever the shared storage is mounted)."""
+    its settings, the digest of its scene as it was read (``read``, taken before opening it),
+    and the size and digest of every file it wrote. Paths are named from the job file's
+    folder, so that the record reads the same wherever the shared storage is mounted."""
     return {
         "job_task": task.name,
         "digest": task.digest(),
-        "inputs": {task.fields["scene"]: file_digest(task.scene)},
+        "inputs": {task.fields["scene"]: read},
+        "outputs": {_from_job_folder(task, path): file_record(path) for path in written},
     }
+
+
+def _from_job_folder(task: JobTask, path: Path) -> str:
+    try:
+        return Path(os.path.relpath(path, task.folder)).as_posix()
+    except ValueError:  # another drive (Windows)
+        return str(path)
 
 
 def read_report(task: JobTask) -> dict | None:
@@ -368,18 +501,32 @@ def read_report(task: JobTask) -> dict | None:
         return None
 
 
-def is_done(task: JobTask) -> bool:
-    """Did this task finish with these very fields, from inputs unchanged since, its output
-    still there? (What ``--skip-done`` skips.)"""
-    report = read_report(task)
-    if not report or report.get("status") != "ok":
-        return False
+def why_not_done(task: JobTask, report: dict | None = None) -> str | None:
+    """Why this task is not done and up to date (None when it is): it did not finish, or with
+    other fields, or its scene changed since it was read, or a file it wrote is gone or
+    changed. ``report``: the task's report, when already read."""
+    report = read_report(task) if report is None else report
+    if not report:
+        return "no report"
+    if report.get("status") != "ok":
+        return f"it did not finish ({report.get('status')})"
     record = report.get("task") or {}
     if record.get("digest") != task.digest():
-        return False
-    if not task.output.is_file():
-        return False
-    return record.get("inputs") == task_record(task)["inputs"]
+        return "its report is for other fields"
+    if record.get("inputs") != {task.fields["scene"]: file_digest(task.scene)}:
+        return f"its scene '{task.fields['scene']}' changed since it was read"
+    outputs = record.get("outputs")
+    if not isinstance(outputs, dict) or not outputs:
+        return "its report lists no outputs"
+    for name, kept in outputs.items():
+        if file_record(task.folder / name) != kept:
+            return f"'{name}' is not the file it wrote"
+    return None
+
+
+def is_done(task: JobTask) -> bool:
+    """Is this task done and up to date (what ``--skip-done`` skips)? See :func:`why_not_done`."""
+    return why_not_done(task) is None
 
 
 def summary(job: Job) -> dict:
@@ -391,14 +538,15 @@ def summary(job: Job) -> dict:
         if report is None:
             entry.update(status="not run", exit_code=None, error="no report")
         else:
+            stale = why_not_done(task, report) if report.get("status") == "ok" else None
             entry.update(
-                status=report.get("status"),
+                status="out of date" if stale else report.get("status"),
                 exit_code=report.get("exit_code"),
-                error=report.get("error"),
+                error=stale or report.get("error"),
                 output=report.get("output"),
                 keys=report.get("keys"),
                 seconds=report.get("seconds"),
-                up_to_date=is_done(task),
+                up_to_date=stale is None and report.get("status") == "ok",
             )
         tasks.append(entry)
     failures = [t["name"] for t in tasks if t["status"] != "ok"]

@@ -11,8 +11,10 @@ folders as they were, or as a complete run leaves them, and never a hidden file.
 
 from __future__ import annotations
 
+import glob
 import json
 import os
+import shutil
 import signal
 import sys
 import tempfile
@@ -87,6 +89,109 @@ def remove_temporaries() -> None:
     with signals_held():
         while _temporaries:
             _temporaries.pop().unlink(missing_ok=True)
+
+
+# What this module names its hidden files (``.<name>.<random><suffix>`` beside ``<name>``).
+HIDDEN_SUFFIXES = (".partial", ".partial.blend", ".previous", ".probe")
+
+
+@contextmanager
+def claimed(paths: dict[str, Path]) -> Iterator[None]:
+    """Hold every file this run writes (what each is, to its path) until the block ends.
+
+    Another process holding one of them is refused with :class:`CannotWriteError`: two runs
+    writing one output would both report success and leave whichever renamed last. Each
+    claim is an OS lock on a hidden ``.<name>.lock`` beside the file, which the system
+    releases whenever the process ends, even by SIGKILL. Once a file is held, hidden files
+    beside it that an earlier, killed run left (partial or set-aside copies) are removed.
+    """
+    held: list[tuple[int, Path]] = []
+    try:
+        for what, path in paths.items():
+            held.append(_lock(path, what))
+            for pattern in (f".{glob.escape(path.name)}.*{suffix}" for suffix in HIDDEN_SUFFIXES):
+                for stale in path.parent.glob(pattern):
+                    if stale not in _temporaries:
+                        stale.unlink(missing_ok=True)
+        yield
+    finally:
+        for handle, lock in reversed(held):
+            _unlock(handle, lock)
+
+
+def _lock(path: Path, what: str) -> tuple[int, Path]:
+    lock = path.with_name(f".{path.name}.lock")
+    while True:
+        try:
+            handle = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
+        except OSError as error:
+            raise CannotWriteError(f"cannot lock the {what} '{path}': {error.strerror}") from None
+        if not _try_lock(handle):
+            os.close(handle)
+            raise CannotWriteError(
+                f"another run is writing the {what} '{path}' (it holds '{lock.name}'): "
+                "wait for it, or give this run another file"
+            )
+        try:  # the holder before may have removed the file between our open and our lock
+            if os.stat(lock).st_ino == os.fstat(handle).st_ino:
+                return handle, lock
+        except FileNotFoundError:
+            pass
+        os.close(handle)
+
+
+def _try_lock(handle: int) -> bool:
+    try:
+        if os.name == "nt":
+            import msvcrt
+
+            msvcrt.locking(handle, msvcrt.LK_NBLCK, 1)
+        else:
+            import fcntl
+
+            fcntl.lockf(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        return False
+    return True
+
+
+def _unlock(handle: int, lock: Path) -> None:
+    # Removed while still held (POSIX), so that no other process locks a file about to go.
+    if os.name != "nt":
+        lock.unlink(missing_ok=True)
+    os.close(handle)
+    if os.name == "nt":
+        try:
+            lock.unlink(missing_ok=True)
+        except OSError:  # another process has it open: it removes it in turn
+            pass
+
+
+def make_folders(paths: dict[str, Path]) -> list[Path]:
+    """Make every missing folder the files (what each is, to its path) go into; returns the
+    folders made, outermost first. A path under an existing file is left to
+    :func:`path_problem` to name."""
+    made: list[Path] = []
+    for path in paths.values():
+        missing = [f for f in [path.parent, *path.parent.parents] if not f.exists()]
+        for folder in reversed(missing):
+            try:
+                folder.mkdir()
+            except FileExistsError:  # made meanwhile by another run
+                continue
+            except OSError:
+                break
+            made.append(folder)
+    return made
+
+
+def remove_empty_folders(folders: Sequence[Path]) -> None:
+    """Remove those of ``folders`` (from :func:`make_folders`) that are still empty."""
+    for folder in reversed(folders):
+        try:
+            folder.rmdir()
+        except OSError:  # not empty (a report went in), or gone
+            pass
 
 
 def path_problem(path: Path, what: str) -> Problem | None:
@@ -180,49 +285,64 @@ def _standard_output_silenced() -> Iterator[None]:
 def commit(placements: Sequence[tuple[Path, Path]], backup: Path | None = None) -> None:
     """Rename every ``(temporary, final)`` pair into place: all of them, or none.
 
-    A file already at a final path is set aside under a hidden name first, and removed only
-    once every new file is in place; on any failure (or a SIGINT or SIGTERM meanwhile) the new
-    files are removed and the set-aside ones put back. ``backup`` (one of the final paths): its
-    old file is kept as ``<name>1`` (``scene.blend1``, Blender's own backup, replaced if there
-    is one) instead of being removed.
+    Each new file replaces its final path in one rename, so that a final path always holds a
+    whole file, the old one or the new one, even when the process is killed (SIGKILL, as a
+    farm cancels) part way. The file it replaces keeps a second, hidden name (a hard link, or a
+    copy where links are not supported) until every new file is in place; on any failure (or a
+    SIGINT or SIGTERM meanwhile) the old files are put back under their names. ``backup`` (one
+    of the final paths): its old file is kept as ``<name>1`` (``scene.blend1``, Blender's own
+    backup, replaced if there is one). Caches come before the .blend that plays them.
     """
     finals = [final for _, final in placements]
     kept_as = {backup: backup.with_name(backup.name + "1")} if backup in finals else {}
-    moves: list[tuple[Path, Path]] = []  # (from, to) done so far, undone in reverse on failure
-    set_aside: list[Path] = []
+    old: dict[Path, Path] = {}  # final path -> the hidden second name of the file it held
+    placed: list[Path] = []  # final paths holding their new file, undone in reverse on failure
     with signals_held() as caught:
         try:
             for final in finals + list(kept_as.values()):
                 if final.exists():
-                    handle, aside = hidden_temporary_file(final, ".previous")
-                    os.close(handle)
-                    os.replace(final, aside)
-                    moves.append((final, aside))
-                    set_aside.append(aside)
-            for old, copy in kept_as.items():
-                aside = next((to for frm, to in moves if frm == old), None)
-                if aside is not None:
-                    os.replace(aside, copy)
-                    moves.append((aside, copy))
-                    set_aside.remove(aside)
-                    done_with(aside)
+                    old[final] = _second_name(final)
+            for original, copy in kept_as.items():
+                if original in old:
+                    second = _second_name(original)
+                    os.replace(second, copy)
+                    done_with(second)
+                    placed.append(copy)
             for temporary, final in placements:
                 os.replace(temporary, final)
-                moves.append((temporary, final))
+                done_with(temporary)
+                placed.append(final)
             if caught:
                 raise InterruptedError("a signal came before every file was in place")
         except BaseException as error:
-            for frm, to in reversed(moves):
-                os.replace(to, frm)
-            for temporary in set_aside + [temporary for temporary, _ in placements]:
+            for final in reversed(placed):
+                if final in old:
+                    second = old.pop(final)
+                    os.replace(second, final)
+                    done_with(second)
+                else:
+                    final.unlink(missing_ok=True)
+            for temporary in list(old.values()) + [temporary for temporary, _ in placements]:
                 _remove(temporary)
             if isinstance(error, InterruptedError):
                 return  # nothing changed; the signal acts when the hold ends
             if isinstance(error, OSError):
                 raise CannotWriteError(f"Cannot write the output: {error}") from None
             raise
-        for temporary in set_aside + [temporary for temporary, _ in placements]:
-            _remove(temporary)  # the set-aside files; the placed ones are no longer temporary
+        for second in old.values():
+            _remove(second)
+
+
+def _second_name(path: Path) -> Path:
+    """A hidden second name for the file at ``path``, which stays where it is."""
+    handle, second = hidden_temporary_file(path, ".previous")
+    os.close(handle)
+    try:
+        os.unlink(second)
+        os.link(path, second)
+    except OSError:  # no hard links here (FAT, some network shares): a copy does
+        shutil.copyfile(path, second)
+    return second
 
 
 def _remove(temporary: Path) -> None:

@@ -157,16 +157,16 @@ class Cancelled(Exception):
 
 
 def default_workers(n_vertices: int, requested: int | None = None) -> int:
-    """How many solves to run at once: ``requested`` when given (>= 1), else every core, as
-    far as the memory available now holds that many workers on pairs of ``n_vertices``."""
-    if requested is not None and requested >= 1:
-        return int(requested)
+    """How many solves to run at once: ``requested`` (>= 1) or every core, never more than
+    the cores, and as far as the memory available now holds that many workers on pairs of
+    ``n_vertices`` (a worker more than the cores only costs memory: each solve is CPU-bound)."""
     cores = os.cpu_count() or 1
+    wanted = min(int(requested), cores) if requested is not None and requested >= 1 else cores
     per_worker = max(int(n_vertices), 1) * WORKER_BYTES_PER_VERTEX
     available = available_memory()
     if available is None:
-        return cores
-    return max(1, min(cores, int(MEMORY_SHARE * available // per_worker)))
+        return wanted
+    return max(1, min(wanted, int(MEMORY_SHARE * available // per_worker)))
 
 
 def available_memory() -> int | None:

@@ -64,7 +64,15 @@ API_SECTIONS = {
         "check_output_paths",
         "check_cache_paths",
     ],
-    "Files": ["save_with_caches", "write_report", "target_cache_path", "remove_temporary_files"],
+    "Files": [
+        "make_output_folders",
+        "claim_outputs",
+        "save_with_caches",
+        "write_report",
+        "target_cache_path",
+        "remove_temporary_files",
+        "remove_empty_folders",
+    ],
     "Options": [
         "TransferOptions",
         "DEFAULT_OPTIONS",

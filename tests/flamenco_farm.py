@@ -204,7 +204,7 @@ variables:
   blenderArgs:
     values:
       - platform: all
-        value: -b -y
+        value: -b
 """
 
 

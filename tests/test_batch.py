@@ -485,18 +485,99 @@ def test_runs_leave_no_temporary_folders_behind(scene_file, tmp_path):
     assert not list(scratch.iterdir())  # nor the bpy module's own session folder
 
 
-def test_output_folder_missing_is_a_write_error(scene_file, tmp_path):
-    result = run_batch(scene_file, *HEADS, "--all-keys", "--output", tmp_path / "no" / "o.blend")
-    assert result.returncode == 6 and "No folder" in error_lines(result)[0]
+def test_a_missing_output_folder_is_made_and_said_and_removed_again_when_the_run_fails(
+    scene_file, tmp_path
+):
+    out = tmp_path / "out" / "shots" / "o.blend"
+    result = succeeded(run_batch(scene_file, *HEADS, "--key", "Smile", "--output", out))
+    assert out.is_file() and "Made the folder" in result.stdout
+    failed = run_batch(scene_file, *HEADS, "--key", "Nope", "--output", tmp_path / "no" / "o.blend")
+    assert failed.returncode != 0
+    assert not (tmp_path / "no").exists()  # a failed run leaves no empty folder behind
+    under_a_file = tmp_path / "afile"
+    under_a_file.write_text("not a folder")
+    refused = run_batch(scene_file, *HEADS, "--all-keys", "--output", under_a_file / "o.blend")
+    assert refused.returncode == 6 and "no folder" in error_lines(refused)[0].lower()
+
+
+REPORTS_OVER_INPUTS = {  # the report (in tmp_path, "SCENE" for the input), what the error says
+    "the input .blend": ("SCENE", "is the input .blend file"),
+    "not JSON": ("notes.txt", "not a .json file"),
+    "another .blend": ("other.blend", "not a .json file"),
+    "the output": ("o.blend", "not a .json file"),
+}
+
+
+@pytest.mark.parametrize("case", REPORTS_OVER_INPUTS, ids=list(REPORTS_OVER_INPUTS))
+def test_a_report_over_an_input_or_not_json_is_refused_and_nothing_written(
+    case, scene_file, tmp_path
+):
+    name, message = REPORTS_OVER_INPUTS[case]
+    scene = tmp_path / "scene.blend"
+    shutil.copy(scene_file, scene)
+    for other in ("notes.txt", "other.blend"):
+        (tmp_path / other).write_text("keep me")
+    before = {p.name: digest(p) for p in tmp_path.iterdir()}
+    report = scene if name == "SCENE" else tmp_path / name
+    result = run_batch(scene, *HEADS, "--key", "Smile", "--output", tmp_path / "o.blend",
+                       "--report", report)  # fmt: skip
+    assert result.returncode == 2, result.stdout + result.stderr
+    (line,) = error_lines(result)
+    assert message in line, line
+    assert {p.name: digest(p) for p in tmp_path.iterdir()} == before
+
+
+def test_a_second_run_writing_the_same_output_is_refused_while_the_first_holds_it(
+    scene_file, tmp_path
+):
+    fcntl = pytest.importorskip("fcntl")
+    out = tmp_path / "o.blend"
+    succeeded(run_batch(scene_file, *HEADS, "--key", "Smile", "--output", out))
+    before = digest(out)
+    with open(tmp_path / ".o.blend.lock", "w") as held:  # what a run writing o.blend holds
+        fcntl.lockf(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        result = run_batch(scene_file, *HEADS, "--key", "Puff", "--output", out)
+    assert result.returncode == 6, result.stdout + result.stderr
+    assert "another run is writing the output" in error_lines(result)[0]
+    assert digest(out) == before
+    succeeded(run_batch(scene_file, *HEADS, "--key", "Puff", "--output", out))  # once free
+    assert only_files(tmp_path) == {"o.blend"}  # no lock left behind
+
+
+def test_a_scene_never_runs_its_own_scripts_whatever_the_preferences_say(
+    bpy_module, scene_file, tmp_path
+):
+    bpy = bpy_module
+    marker = tmp_path / "script-ran"
+    bpy.ops.wm.open_mainfile(filepath=str(scene_file), load_ui=False)
+    text = bpy.data.texts.new("on_load.py")  # registered: runs when the file loads with scripts
+    text.write(f"open({str(marker)!r}, 'w').write('ran')\n")
+    text.use_module = True
+    scene = tmp_path / "scripted.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(scene), check_existing=False, copy=True)
+    bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
+    driver = tmp_path / "trusting.py"  # a user who allowed auto-run in the preferences
+    driver.write_text(
+        "import runpy, sys, bpy\n"
+        "bpy.context.preferences.filepaths.use_scripts_auto_execute = True\n"
+        "sys.argv = [sys.argv[1], '--', *sys.argv[2:]]\n"  # the Blender form: bpy is loaded
+        "runpy.run_path(sys.argv[0], run_name='__main__')\n"
+    )
+    arguments = [scene, *HEADS, "--key", "Smile", "--output", tmp_path / "o.blend"]
+    result = subprocess.run(
+        [sys.executable, str(driver), str(BATCH), *map(str, arguments)],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    succeeded(result)
+    assert not marker.exists()
 
 
 UNWRITABLE_OUTPUTS = {  # the arguments (paths in tmp_path), what the error says
-    "report is a folder": (["--report", "taken"], "is a folder"),
+    "report is a folder": (["--report", "taken.json"], "is a folder"),
     "report inside a file": (["--report", "afile/report.json"], "no folder"),
     "cache is a folder": (["--report", "../report.json"], "is a folder"),
     "cache folder is a file": (["--cache-dir", "afile"], "no folder"),
     "output is a folder named .blend": (["--output", "folder.blend"], "is a folder"),
-    "report is the output": (["--report", "anim.blend"], "is also"),
 }
 
 
@@ -505,7 +586,7 @@ def test_every_output_path_is_checked_before_any_solve(case, scene_file, tmp_pat
     given, message = UNWRITABLE_OUTPUTS[case]
     tmp_path = tmp_path / "shot"  # the failure report of "cache is a folder" goes beside it
     tmp_path.mkdir()
-    (tmp_path / "taken").mkdir()
+    (tmp_path / "taken.json").mkdir()
     (tmp_path / "folder.blend").mkdir()
     (tmp_path / "afile").write_text("not a folder")
     if case == "cache is a folder":
@@ -695,4 +776,46 @@ def test_a_signal_at_any_moment_leaves_the_output_as_before_or_complete(
         if when == "print":
             break
         nth += 1
-    assert nth > {"print": 0, "mkstemp": 8, "replace": 5}[when], nth  # every step was tried
+    assert nth > {"print": 0, "mkstemp": 8, "replace": 3}[when], nth  # every step was tried
+
+
+@pytest.mark.slow
+def test_a_kill_at_any_rename_leaves_every_output_whole_and_the_next_run_tidies(
+    bpy_module, scene_file, tmp_path
+):
+    """SIGKILL (how Flamenco cancels a task) cannot be deferred: at any moment of the final
+    write each output path must still hold a whole file, and hidden leftovers must go."""
+    folder, reports = tmp_path / "shot", tmp_path / "reports"
+    folder.mkdir(), reports.mkdir()
+    files = ("anim.blend", "anim.ArmHero.pc2")
+    previous = ["--source", "Arm", "--target", "ArmHero", "--frames", "1-3"]
+    succeeded(run_batch(scene_file, *previous, "--output", folder / "anim.blend"))
+    pristine = tmp_path / "pristine"
+    shutil.copytree(folder, pristine)
+    before = {f: digest(folder / f) for f in files}
+    reference = tmp_path / "reference"
+    reference.mkdir()
+    succeeded(run_batch(scene_file, *previous, "--ratio", "0.5", "--output",
+                        reference / "anim.blend"))  # fmt: skip
+    caches = {before["anim.ArmHero.pc2"], digest(reference / "anim.ArmHero.pc2")}
+    nth = 1
+    while True:
+        shutil.rmtree(folder)
+        shutil.copytree(pristine, folder)
+        scratch = tmp_path / f"tmp{nth}"
+        scratch.mkdir()
+        result = run_with_a_signal(scene_file, folder, reports, "replace", nth, "SIGKILL", scratch)
+        if "SIGNAL SENT" not in result.stderr:
+            assert result.returncode == 0, result.stderr
+            break
+        assert result.returncode == -9, (nth, result.returncode, result.stderr[-2000:])
+        assert set(files) <= only_files(folder), (nth, sorted(only_files(folder)))
+        now = {f: digest(folder / f) for f in files}
+        if now["anim.blend"] != before["anim.blend"]:  # then the whole new one: it opens
+            assert "ArmHero" in open_blend(bpy_module, folder / "anim.blend"), nth
+        assert now["anim.ArmHero.pc2"] in caches, nth  # the old cache or the whole new one
+        rerun = run_batch(scene_file, *previous, "--output", folder / "anim.blend")
+        succeeded(rerun)
+        assert only_files(folder) == set(files), (nth, sorted(only_files(folder)))
+        nth += 1
+    assert nth > 3, nth  # the final write's renames were each tried

@@ -8,14 +8,26 @@ runs the same way twice, and is skipped by ``--skip-done`` only while it is done
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
-from test_batch import error_lines, key_names, open_blend, run_batch, succeeded
+from test_batch import BATCH, error_lines, key_names, open_blend, run_batch, succeeded
 
 pytestmark = pytest.mark.blender
 
-TIMES = ("seconds", "phase_seconds", "keys_per_second", "frames_per_second")
+# What differs between two runs of one task: times, and the written files' digests (Blender
+# writes memory addresses into a .blend: its bytes differ from save to save, not what it holds).
+DIFFERS_BETWEEN_RUNS = (
+    "seconds",
+    "phase_seconds",
+    "keys_per_second",
+    "frames_per_second",
+    "outputs",
+)
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +70,7 @@ THREE_TASKS = [
 def without_times(value):
     """A report with its timings (which differ from run to run) left out."""
     if isinstance(value, dict):
-        return {k: without_times(v) for k, v in value.items() if k not in TIMES}
+        return {k: without_times(v) for k, v in value.items() if k not in DIFFERS_BETWEEN_RUNS}
     if isinstance(value, list):
         return [without_times(v) for v in value]
     return value
@@ -106,6 +118,56 @@ def test_skip_done_skips_only_a_finished_up_to_date_task(job_folder):
     (job_folder / "out" / "villain.blend").unlink()  # the output gone: not done either
     rerun = succeeded(run_batch("--job", job, "--task", "1", "--skip-done"))
     assert "skipped" not in rerun.stdout and (job_folder / "out" / "villain.blend").is_file()
+
+
+def test_a_task_whose_output_was_cut_short_is_not_done_and_the_summary_says_so(job_folder):
+    job = write_job(job_folder, [{**THREE_TASKS[1], "output": "out/cut.blend"}], "cut.json")
+    succeeded(run_batch("--job", job, "--task", "villain"))
+    output = job_folder / "out" / "cut.blend"
+    output.write_bytes(output.read_bytes()[: output.stat().st_size // 2])  # a copy cut short
+    summary = run_batch("--job", job, "--summary")
+    assert summary.returncode != 0 and "villain: out of date" in summary.stdout, summary.stdout
+    rerun = succeeded(run_batch("--job", job, "--task", "villain", "--skip-done"))
+    assert "skipped" not in rerun.stdout
+    assert "villain: ok" in succeeded(run_batch("--job", job, "--summary")).stdout
+
+
+# Changes the task's scene while the task runs (as an upstream task rewriting it would): when
+# the .blend is about to be saved, long after the scene was read.
+CHANGING_DRIVER = """
+import os, runpy, shutil, sys, tempfile
+real = tempfile.mkstemp
+def changing(*args, **kwargs):
+    if str(kwargs.get("suffix", "")).endswith(".partial.blend"):
+        shutil.copyfile(os.environ["CHANGED"], os.environ["SCENE"])
+    return real(*args, **kwargs)
+tempfile.mkstemp = changing
+sys.argv = sys.argv[1:]
+runpy.run_path(sys.argv[0], run_name="__main__")
+"""
+
+
+def test_skip_done_reruns_a_task_whose_scene_changed_after_it_was_read(
+    job_folder, bpy_module, tmp_path
+):
+    scene, changed = job_folder / "upstream.blend", tmp_path / "changed.blend"
+    shutil.copyfile(job_folder / "heads.blend", scene)
+    bpy_module.ops.wm.open_mainfile(filepath=str(scene), load_ui=False)
+    bpy_module.data.objects["Villain"].location.x += 1.0  # what the upstream task changes
+    bpy_module.ops.wm.save_as_mainfile(filepath=str(changed), check_existing=False, copy=True)
+    task = {**THREE_TASKS[1], "scene": "upstream.blend", "output": "out/upstream.blend"}
+    job = write_job(job_folder, [task], "upstream.json")
+    driver = tmp_path / "changing.py"
+    driver.write_text(CHANGING_DRIVER)
+    env = {**os.environ, "CHANGED": str(changed), "SCENE": str(scene)}
+    succeeded(subprocess.run(
+        [sys.executable, str(driver), str(BATCH), "--job", str(job), "--task", "villain"],
+        capture_output=True, text=True, timeout=600, env=env,
+    ))  # fmt: skip
+    rerun = succeeded(run_batch("--job", job, "--task", "villain", "--skip-done"))
+    assert "skipped" not in rerun.stdout  # its output was made from the scene before
+    again = succeeded(run_batch("--job", job, "--task", "villain", "--skip-done"))
+    assert "up to date: skipped" in again.stdout
 
 
 def test_the_summary_lists_failures_and_a_task_after_a_failure_is_not_run(job_folder):
@@ -165,6 +227,28 @@ def test_the_summary_lists_failures_and_a_task_after_a_failure_is_not_run(job_fo
              "tasks": [THREE_TASKS[0], {**THREE_TASKS[1], "output": "out/hero.blend"}]},
             "both write",
         ),
+        (  # its report defaults to the output with .json: bad.json, the job file itself
+            {"format": "stretch-transfer-job", "version": 1,
+             "tasks": [{**THREE_TASKS[0], "output": "bad.blend"}]},
+            "is the job file",
+        ),
+        (
+            {"format": "stretch-transfer-job", "version": 1,
+             "tasks": [THREE_TASKS[0], {**THREE_TASKS[1], "report": "heads.blend"}]},
+            "is the scene of task 'hero'",
+        ),
+        (
+            {"format": "stretch-transfer-job", "version": 1,
+             "tasks": [{**THREE_TASKS[0], "report": "out/hero.txt"}]},
+            "not a .json file",
+        ),
+        (  # both would write out/shot.Hero.pc2 (and out2's shot.blend would play it)
+            {"format": "stretch-transfer-job", "version": 1,
+             "tasks": [{**THREE_TASKS[0], "frames": [1, 2], "output": "out/shot.blend"},
+                       {**THREE_TASKS[1], "frames": [1, 2], "output": "out2/shot.blend",
+                        "cache_dir": "out"}]},
+            "both write point caches",
+        ),
     ],
 )  # fmt: skip
 def test_a_bad_job_file_is_refused_with_its_problem_and_nothing_runs(job_folder, job, message):
@@ -185,6 +269,12 @@ def test_job_usage_errors(job_folder):
         (("--job", job, "--task", "7"), "no task 7"),
         (("--job", job, "--task", "nobody"), "no task named 'nobody'"),
         (("--task", "all", "--source", "Base"), "--task goes with --job"),
+        (("--job", job, "--task", "all", "--report", "x.json"), "--report goes with --summary"),
+        (("--job", job, "--summary", "--report", job), "is the job file"),
+        (
+            ("--job", job, "--summary", "--report", job_folder / "out" / "hero.json"),
+            "is the report of task 'hero'",
+        ),
     ]
     for arguments, message in cases:
         result = run_batch(*arguments)

@@ -239,7 +239,7 @@ def test_tasks_run_after_their_dependencies_and_a_requeue_reruns_only_the_failed
         assert len(runs[name]) == (2 if name == "villain" else 1), calls
         # What the Worker ran: the job type's command line, as Blender would get it.
         assert runs[name][-1]["argv"] == [
-            "-b", "-y", "--command", "stretch_transfer", "--job", str(job_file), "--task", name,
+            "-b", "--command", "stretch_transfer", "--job", str(job_file), "--task", name,
         ]  # fmt: skip
     assert [c["failed"] for c in runs["villain"]] == [True, False]
     (summary,) = runs[None]

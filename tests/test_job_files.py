@@ -1,0 +1,121 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Job files read and checked without Blender (``job_files.py`` needs the standard library only).
+
+Every bad job is refused at load with one line naming the task and the field, before any task
+runs; tests/test_batch_jobs.py runs good ones through batch.py.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+import job_files  # the repository root's, as batch.py and a farm's submitter read it
+
+
+def task(name: str, **fields) -> dict:
+    return {"name": name, "scene": "heads.blend", "source": "Base", "target": "Hero",
+            "all_keys": True, "output": f"out/{name}.blend", **fields}  # fmt: skip
+
+
+def write(folder: Path, tasks: list, name: str = "job.json", text: str | None = None) -> Path:
+    path = folder / name
+    document = {"format": job_files.JOB_FORMAT, "version": job_files.JOB_VERSION, "tasks": tasks}
+    path.write_text(text if text is not None else json.dumps(document))
+    return path
+
+
+def refused(path: Path) -> str:
+    with pytest.raises(job_files.JobError) as caught:
+        job_files.load_job(path)
+    return str(caught.value)
+
+
+BAD_JOBS = {  # tasks, what the one line says
+    "name starting with -": ([task("-v")], 'not starting with "-"'),
+    "name a number": ([task("12")], "not a number"),
+    "name a superscript digit": ([task("²")], "not a number"),
+    "frames backwards": ([task("a", frames="3-1")], "comes before the first"),
+    "frames not a range": ([task("a", frames="1..4")], '"frames" must be'),
+    "frames true": ([task("a", frames=True)], '"frames" must be'),
+    "report defaults onto the job file": ([task("a", output="job.blend")], "is the job file"),
+    "report over another task's scene": (
+        [task("a"), task("b", report="heads.blend")],
+        "is the scene of task 'a'",
+    ),
+    "report not JSON": ([task("a", report="out/a.log")], "not a .json file"),
+    "reads an output without after": (
+        [task("hero"), task("side", scene="out/hero.blend")],
+        "add \"after\": [\"hero\"]",
+    ),
+    "shared point caches": (
+        [task("a", frames="1-2", output="out/shot.blend"),
+         task("b", frames="1-2", output="other/shot.blend", cache_dir="out")],
+        "both write point caches named 'shot.*.pc2'",
+    ),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", BAD_JOBS, ids=list(BAD_JOBS))
+def test_a_bad_job_is_refused_at_load_naming_the_task_and_field(case, tmp_path):
+    tasks, message = BAD_JOBS[case]
+    line = refused(write(tmp_path, tasks))
+    assert message in line and "\n" not in line, line
+    assert line.startswith("job.json: task"), line
+
+
+def test_a_field_given_twice_is_refused(tmp_path):
+    text = (
+        '{"format": "stretch-transfer-job", "version": 1, "tasks": [{"name": "a", '
+        '"scene": "heads.blend", "source": "Base", "target": "Hero", "all_keys": true, '
+        '"ratio": 0.5, "ratio": 1.5, "output": "out/a.blend"}]}'
+    )
+    assert '"ratio" is given twice' in refused(write(tmp_path, [], text=text))
+
+
+def test_a_task_reading_an_output_through_a_chain_of_afters_is_accepted(tmp_path):
+    tasks = [task("hero"), task("mid", after="hero"),
+             task("side", scene="out/hero.blend", after=["mid"])]  # fmt: skip
+    job = job_files.load_job(write(tmp_path, tasks))
+    assert [t.name for t in job.in_order()] == ["hero", "mid", "side"]
+
+
+@pytest.mark.parametrize(
+    ("value", "expected"),
+    [("1-48", (1, 48)), (" 7 ", (7, 7)), ("-5--1", (-5, -1)), ("-5", (-5, -5)), (3, (3, 3)),
+     ([2, 9], (2, 9))],
+)  # fmt: skip
+def test_frames_read_the_same_from_a_command_line_and_a_job(value, expected, tmp_path):
+    assert job_files.frame_range(value) == expected
+    if isinstance(value, str):  # a task's frames become batch.py's --frames as they were read
+        job = job_files.load_job(write(tmp_path, [task("a", frames=value)]))
+        (given,) = [a for a in job.tasks[0].arguments() if a.startswith("--frames")]
+        assert job_files.frame_range(given.partition("=")[2]) == expected
+
+
+def test_a_task_selector_that_is_no_index_is_looked_up_as_a_name(tmp_path):
+    job = job_files.load_job(write(tmp_path, [task("a"), task("b")]))
+    assert job.task("1").name == "b" and job.task("a").name == "a"
+    for selector in ("²", "7", "-1"):
+        with pytest.raises(job_files.JobError):
+            job.task(selector)
+
+
+def test_done_means_the_outputs_are_as_written_and_the_scene_as_read(tmp_path):
+    (tmp_path / "heads.blend").write_bytes(b"scene")
+    (tmp_path / "out").mkdir()
+    job = job_files.load_job(write(tmp_path, [task("a")]))
+    (a,) = job.tasks
+    a.output.write_bytes(b"the output")
+    record = job_files.task_record(a, job_files.file_digest(a.scene), [a.output])
+    a.report.write_text(json.dumps({"status": "ok", "task": record}))
+    assert job_files.why_not_done(a) is None
+    a.output.write_bytes(b"the outp")  # cut short
+    assert "is not the file it wrote" in job_files.why_not_done(a)
+    a.output.write_bytes(b"the output")
+    (tmp_path / "heads.blend").write_bytes(b"scene, rewritten upstream")
+    assert "changed since it was read" in job_files.why_not_done(a)
+    summary = job_files.summary(job)["tasks"][0]
+    assert summary["status"] == "out of date" and not summary["up_to_date"]
