@@ -15,8 +15,9 @@ from __future__ import annotations
 import bpy
 from bpy.app.handlers import persistent
 
-from . import api, batch
+from . import api
 from .blender_data import ratio_slider_worker, record_properties
+from .command_line import program
 from .operators import (
     animation_operators,
     extension_preferences,
@@ -58,7 +59,7 @@ def register() -> None:
     bpy.app.handlers.load_post.append(_forget_solver_setups)
     # ``blender --command stretch_transfer ARGS`` runs batch.py with ARGS in this Blender, so a
     # render farm's workers need not know where the extension is installed (Blender 4.2+).
-    _command = bpy.utils.register_cli_command("stretch_transfer", batch.command)
+    _command = bpy.utils.register_cli_command("stretch_transfer", program.command)
 
 
 def unregister() -> None:

@@ -76,6 +76,7 @@ from .blender_data.shape_key_transfer import (
     TransferOutcome,
     TransferPlan,
 )
+from .transfer_option_table import TRANSFER_OPTIONS, TransferOption
 
 __all__ = [
     "DEFAULT_OPTIONS",
@@ -83,6 +84,7 @@ __all__ = [
     "QUALITY_PRESETS",
     "RATIO_LIMIT",
     "TRANSFER_METHODS",
+    "TRANSFER_OPTIONS",
     "AnimationOutcome",
     "BadOptionError",
     "CannotWriteError",
@@ -94,10 +96,12 @@ __all__ = [
     "RatioSolve",
     "RunningTransfer",
     "StretchTransferError",
+    "TransferOption",
     "TransferOptions",
     "TransferOutcome",
     "TransferPlan",
     "UnsafeTargetError",
+    "available_memory",
     "bake_inbetweens",
     "check_cache_paths",
     "check_frames",
@@ -285,32 +289,12 @@ def transfer_shape_key(
     depsgraph : bpy.types.Depsgraph, optional
         For evaluated geometry; the current context's by default.
     options : TransferOptions, optional
-        The options below in one object (``TransferOptions(ratio=0.5)``, or
-        ``TransferOptions.from_dict(values)`` from a JSON object); the keyword arguments below
-        change it. Each option can also be given on its own, by keyword:
-    replace : bool, default False
-        Overwrite a key of that name (it keeps its place, drivers and value); otherwise a taken
-        name gets a ``.001`` suffix.
-    ratio : float, default 1.0
-        0 gives the target, 1 the full transfer, above 1 exaggerates; in [-10, 10]. Above 1
-        the key's slider range goes up to 2.
-    method : {"stretch", "deformation_gradient", "offset", "local_deformation_gradient"}
-        Stretch ratios (this method, the default), deformation gradients in world axes
-        (Sumner and Popovic), the plain offset copy, or deformation gradients turned into the
-        target's own frames.
-    quality : {"fast", "balanced", "precise"}, default "balanced"
-        The solver's tolerance and iteration cap, from :data:`QUALITY_PRESETS`.
-    keep_static : bool, default True
-        Vertices the source does not move keep their target positions exactly.
-    pin_group : str, optional
-        A target vertex group held at the target's rest shape; a partial weight w keeps that
-        share of the vertex where the target has it (it moves 1 - w of the way).
-    mask_group : str, optional
-        A target vertex group the key is limited to (the key's ``vertex_group``).
-    bending, internal : bool, default True
-        Bending springs across interior edges; internal springs through closed volumes.
-    accept_unconverged : bool, default False
-        Write the key even if the solver stopped before its tolerance (it raises otherwise).
+        Every option in one object (``TransferOptions(ratio=0.5)``, or
+        ``TransferOptions.from_dict(values)`` from a JSON object); the keywords change it.
+    **keywords
+        Each option on its own, by its name: a row of :data:`TRANSFER_OPTIONS` (``ratio``,
+        ``method``, ``pin_group``...), listed with its default and meaning under "Transfer
+        options" in docs/api.md. A ratio above 1 makes the key's slider range go up to 2.
 
     Returns
     -------
@@ -370,9 +354,7 @@ def transfer_all_shape_keys(
         How many keys are solved at once (threads); by default every core, as far as the
         memory holds (:func:`default_workers`). The keys are the same however many.
     options, **keywords
-        ``options`` and ``replace``, ``ratio``, ``method``, ``quality``, ``keep_static``,
-        ``pin_group``, ``mask_group``, ``bending``, ``internal``, ``accept_unconverged``: as in
-        :func:`transfer_shape_key`.
+        The transfer options, as in :func:`transfer_shape_key`.
 
     Returns
     -------
@@ -557,6 +539,12 @@ def remove_empty_folders(folders: Sequence[Path]) -> None:
     output_files.remove_empty_folders(folders)
 
 
+def available_memory() -> int | None:
+    """Bytes of memory available to a new process now (None where it cannot be told): what
+    a job run sizes its task processes by."""
+    return parallel_solves.available_memory()
+
+
 def claim_outputs(paths: dict[str, str | os.PathLike]) -> AbstractContextManager[None]:
     """Hold the files a run writes (what each is, to its path) for this process while the
     ``with`` block runs: another run writing one of them meanwhile is refused with
@@ -644,9 +632,8 @@ def transfer_animation(
     progress : callable, optional
         ``progress(done, total, what)`` before each frame and once at the end.
     options, **keywords
-        As in :func:`transfer_shape_key`: ``replace`` (for the per-frame keys), ``ratio``,
-        ``method``, ``quality``, ``keep_static``, ``pin_group``, ``mask_group``, ``bending``,
-        ``internal``, ``accept_unconverged``.
+        The transfer options, as in :func:`transfer_shape_key` (``replace`` acts on the
+        per-frame keys).
 
     Returns
     -------

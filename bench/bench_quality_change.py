@@ -38,7 +38,7 @@ def measure(extension_root: Path) -> list[dict]:
     import temporary_folders
     from bench_ratio_slider import case_scene, cases
 
-    import extension_loader
+    from command_line import extension_loader
 
     os.environ.setdefault("BLENDER_USER_RESOURCES", str(temporary_folders.make("st-bench-")))
     import bpy

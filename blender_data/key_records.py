@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
+from ..transfer_option_table import TRANSFER_OPTIONS
 from .errors import MissingInputError
 from .options import TransferOptions
 
@@ -48,15 +49,7 @@ class KeyRecipe:
 # KeyRecipe fields and options stored under the same name on a record (its Ratio apart: the
 # record has the slider's ``ratio`` and the key's ``applied_ratio``).
 _RECIPE_FIELDS = ("deformed_mode", "deformed_object", "deformed_key", "frame")
-_OPTION_FIELDS = (
-    "method",
-    "quality",
-    "keep_static",
-    "pin_group",
-    "bending",
-    "internal",
-    "accept_unconverged",
-)
+_OPTION_FIELDS = tuple(option.name for option in TRANSFER_OPTIONS if option.recorded)
 
 # -- the stored records -------------------------------------------------------------------------
 

@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from ..solver import DEFAULT_TOLERANCE, MAX_RATIO, METHODS
+from ..transfer_option_table import OPTIONS_BY_NAME, TRANSFER_OPTIONS, TransferOption
 from .errors import BadOptionError
 
 RATIO_LIMIT = MAX_RATIO  # the solver's ratios: [-RATIO_LIMIT, RATIO_LIMIT]
@@ -37,27 +37,20 @@ class QualityPreset(NamedTuple):
         return f"{self.tolerance:.0e}".replace("e-0", "e-")
 
 
+_QUALITY = OPTIONS_BY_NAME["quality"]
 # "balanced" is the solver's own default, within 1% of an edge of a far tighter solve on every
 # case measured (bench/stopping_rule.py); "fast" is for previews and quick looks, "precise" for
 # a result that must not move when solved again.
 QUALITY_PRESETS: dict[str, QualityPreset] = {
-    "fast": QualityPreset("Fast", 1e-4, 300),
-    "balanced": QualityPreset("Balanced", DEFAULT_TOLERANCE, 1000),
-    "precise": QualityPreset("Precise", 1e-7, 5000),
+    name: QualityPreset(_QUALITY.choices[k].label, tolerance, cap)
+    for k, (name, tolerance, cap) in enumerate(
+        [("fast", 1e-4, 300), ("balanced", DEFAULT_TOLERANCE, 1000), ("precise", 1e-7, 5000)]
+    )
 }
 QUALITIES = tuple(QUALITY_PRESETS)
+assert QUALITIES == _QUALITY.choice_names
 TRANSFER_METHODS = METHODS
-
-METHOD_ITEMS = (
-    ("stretch", "Stretch", "Transfer spring stretch ratios (this method)"),
-    ("deformation_gradient", "Deformation Gradient", "Transfer per-triangle deformation gradients"),
-    ("offset", "Offset", "Copy vertex offsets: T + ratio (S~ - S), for comparison"),
-    (
-        "local_deformation_gradient",
-        "Local Deformation Gradient",
-        "Transfer per-triangle deformation gradients turned into the target's own frames",
-    ),
-)
+METHOD_ITEMS = tuple((c.name, c.label, c.description) for c in OPTIONS_BY_NAME["method"].choices)
 assert tuple(item[0] for item in METHOD_ITEMS) == TRANSFER_METHODS
 
 
@@ -94,45 +87,37 @@ def check_ratio(ratio) -> float:
     return value
 
 
-@dataclass(frozen=True)
-class TransferOptions:
-    """How to transfer: the options of every transfer (documented in ``api.transfer_shape_key``).
+def check_option(option: TransferOption, value: Any) -> Any:
+    """``value`` as ``option`` holds it, or a :class:`BadOptionError` naming the option."""
+    name, kind = option.name, option.kind
+    if kind in ("flag", "switch"):
+        if not isinstance(value, bool | np.bool_):
+            raise BadOptionError(f"{name}: expected True or False, got {value!r}")
+        return bool(value)
+    if kind == "number":
+        if name == "ratio":
+            return check_ratio(value)
+        if isinstance(value, bool | str) or not isinstance(value, int | float | np.number):
+            raise BadOptionError(f"{name}: expected a number, got {value!r}")
+        return float(value)
+    if kind == "choice":
+        if value not in option.choice_names:
+            raise BadOptionError(
+                f"{name}: expected one of {', '.join(option.choice_names)}, got {value!r}"
+            )
+        return value
+    if value is not None and not isinstance(value, str):  # a vertex group
+        raise BadOptionError(f"{name}: expected a vertex group's name, got {value!r}")
+    return value or None
 
-    Every value is checked when the options are made: a wrong one is a
-    :class:`~errors.BadOptionError` naming it. A vertex group given as ``""`` is no group.
-    """
 
-    replace: bool = False
-    ratio: float = 1.0
-    method: str = "stretch"
-    quality: str = "balanced"
-    keep_static: bool = True
-    pin_group: str | None = None
-    mask_group: str | None = None
-    bending: bool = True
-    internal: bool = True
-    accept_unconverged: bool = False
+class _TransferOptionsMethods:
+    """The methods of :class:`TransferOptions`, whose fields are the table's options."""
 
     def __post_init__(self) -> None:
-        for name in ("replace", "keep_static", "bending", "internal", "accept_unconverged"):
-            value = getattr(self, name)
-            if not isinstance(value, bool | np.bool_):
-                raise BadOptionError(f"{name}: expected True or False, got {value!r}")
-            object.__setattr__(self, name, bool(value))
-        object.__setattr__(self, "ratio", check_ratio(self.ratio))
-        if self.method not in TRANSFER_METHODS:
-            raise BadOptionError(
-                f"method: expected one of {', '.join(TRANSFER_METHODS)}, got {self.method!r}"
-            )
-        if self.quality not in QUALITY_PRESETS:
-            raise BadOptionError(
-                f"quality: expected one of {', '.join(QUALITIES)}, got {self.quality!r}"
-            )
-        for name in ("pin_group", "mask_group"):
-            value = getattr(self, name)
-            if value is not None and not isinstance(value, str):
-                raise BadOptionError(f"{name}: expected a vertex group's name, got {value!r}")
-            object.__setattr__(self, name, value or None)
+        for option in TRANSFER_OPTIONS:
+            value = check_option(option, getattr(self, option.name))
+            object.__setattr__(self, option.name, value)
 
     @classmethod
     def names(cls) -> tuple[str, ...]:
@@ -140,9 +125,7 @@ class TransferOptions:
         return tuple(f.name for f in dataclasses.fields(cls))
 
     @classmethod
-    def from_keywords(
-        cls, keywords: Mapping[str, Any], base: TransferOptions | None = None
-    ) -> TransferOptions:
+    def from_keywords(cls, keywords: Mapping[str, Any], base=None):
         """``base`` (the defaults if None) with ``keywords`` changed: a function's keyword
         arguments, where an unknown name is a ``TypeError`` as it is for any function."""
         unknown = sorted(set(keywords) - set(cls.names()))
@@ -154,7 +137,7 @@ class TransferOptions:
         return dataclasses.replace(base or cls(), **keywords)
 
     @classmethod
-    def from_dict(cls, values: Mapping[str, Any]) -> TransferOptions:
+    def from_dict(cls, values: Mapping[str, Any]):
         """Options from a plain mapping (a JSON object, a parsed command line); the names left
         out keep their defaults, an unknown name is a :class:`~errors.BadOptionError`."""
         if not isinstance(values, Mapping):
@@ -174,6 +157,26 @@ class TransferOptions:
     @property
     def preset(self) -> QualityPreset:
         return QUALITY_PRESETS[self.quality]
+
+
+_FIELD_TYPES = {"flag": bool, "switch": bool, "number": float, "choice": str}
+# One field per row of transfer_option_table.py, in its order, with its default.
+TransferOptions = dataclasses.make_dataclass(
+    "TransferOptions",
+    [
+        (o.name, _FIELD_TYPES.get(o.kind, str | None), dataclasses.field(default=o.default))
+        for o in TRANSFER_OPTIONS
+    ],
+    bases=(_TransferOptionsMethods,),
+    frozen=True,
+    namespace={"__module__": __name__},
+)
+TransferOptions.__doc__ = """How to transfer: the options of every transfer, one field per row of
+``transfer_option_table.py`` (documented in ``api.transfer_shape_key``).
+
+Every value is checked when the options are made: a wrong one is a
+:class:`~errors.BadOptionError` naming it. A vertex group given as ``""`` is no group.
+"""
 
 
 DEFAULT_OPTIONS = TransferOptions()

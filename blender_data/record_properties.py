@@ -21,6 +21,7 @@ from bpy.props import (
     StringProperty,
 )
 
+from ..transfer_option_table import OPTIONS_BY_NAME, TRANSFER_OPTIONS
 from . import key_records, ratio_slider_worker, ratio_solving
 from .options import DEFORMED_MODE_ITEMS, METHOD_ITEMS, QUALITY_ITEMS, RATIO_LIMIT
 
@@ -54,6 +55,37 @@ def ratio_property(description: str, update=None):
     )
 
 
+# The quality's tooltips are made from its presets' numbers; any other choice's are the table's.
+_CHOICE_ITEMS = {"method": METHOD_ITEMS, "quality": QUALITY_ITEMS}
+
+
+def option_property(name: str):
+    """The property of the option ``name`` (transfer_option_table.py): its label, tooltip and
+    default; a vertex group is a name, "" for none."""
+    option = OPTIONS_BY_NAME[name]
+    common = {"name": option.label, "description": option.description}
+    if option.kind in ("flag", "switch"):
+        return BoolProperty(default=option.default, **common)
+    if option.kind == "choice":
+        items = _CHOICE_ITEMS.get(name) or [
+            (c.name, c.label, c.description) for c in option.choices
+        ]
+        return EnumProperty(items=items, default=option.default, **common)
+    if option.kind == "number":
+        return ratio_property(option.description) if name == "ratio" else FloatProperty(**common)
+    return StringProperty(**common)
+
+
+def option_properties(recorded_only: bool = False) -> dict:
+    """Every option's property by its name (those a key records, with ``recorded_only``): a
+    property group takes them with ``__annotations__.update(option_properties())``."""
+    return {
+        option.name: option_property(option.name)
+        for option in TRANSFER_OPTIONS
+        if option.recorded or not recorded_only
+    }
+
+
 class STRETCH_TRANSFER_PG_inbetween(bpy.types.PropertyGroup):
     """A baked in-between key (its name) and the key value it is centred on."""
 
@@ -70,13 +102,7 @@ class STRETCH_TRANSFER_PG_key_record(bpy.types.PropertyGroup):
     deformed_object: PointerProperty(name="Deformed Object", type=bpy.types.Object, poll=_poll_mesh)
     deformed_key: StringProperty(name="Deformed Key")
     frame: IntProperty(name="Frame", description="Frame at which an evaluated source was read")
-    method: EnumProperty(name="Method", items=METHOD_ITEMS, default="stretch")
-    quality: EnumProperty(name="Quality", items=QUALITY_ITEMS, default="balanced")
-    keep_static: BoolProperty(name="Keep Unchanged Regions", default=True)
-    pin_group: StringProperty(name="Pin Group")
-    bending: BoolProperty(name="Bending Springs", default=True)
-    internal: BoolProperty(name="Internal Springs", default=True)
-    accept_unconverged: BoolProperty(name="Keep Unconverged", default=False)
+    __annotations__.update(option_properties(recorded_only=True))  # the options it was made with
     ratio: ratio_property(
         "Stretch ratio the key is solved at: 0 is the target, 1 the full transfer, "
         "above 1 exaggerates. Moving it re-solves the key (nonlinear, unlike Value)",

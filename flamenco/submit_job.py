@@ -10,10 +10,11 @@ From Blender's Python console (the extension installed from the default reposito
     from bl_ext.user_default.stretch_transfer.flamenco import submit_job
     job_id = submit_job.submit("//heads.json", manager="http://farm:8080")
 
-The job file is read and checked here (task names unique, every ``after`` name a task of the
-job, no task waiting for itself through others), because the Manager's job compiler cannot read
-files; the task names, their ``after`` lists and their output folders travel in the job's hidden
-``tasks`` setting. See docs/farm.md for the job type's settings and what the Workers run.
+The job file is read and checked here, by the same ``command_line/job_files.py`` that
+``batch.py`` reads it with (so the farm is sent only jobs whose tasks would run), because the
+Manager's job compiler cannot read files; the task names, their ``after`` lists and their
+output folders travel in the job's hidden ``tasks`` setting. See docs/farm.md for the job
+type's settings and what the Workers run.
 
 Exit codes: 0 submitted (with --wait: the job completed), 2 bad arguments or job file, 3 the
 Manager cannot be reached or refused the job, 4 (with --wait) the job failed or was canceled,
@@ -35,8 +36,14 @@ from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import Any
 
-JOB_FORMAT = "stretch-transfer-job"
-JOB_FORMAT_VERSION = 1
+if __package__ and "." in __package__:  # inside the extension: bl_ext.<repo>.<id>.flamenco
+    from ..command_line import job_files
+else:  # a script, or a checkout on sys.path: the folder above this one holds command_line/
+    _EXTENSION_FOLDER = str(Path(__file__).resolve().parent.parent)
+    if _EXTENSION_FOLDER not in sys.path:
+        sys.path.insert(0, _EXTENSION_FOLDER)
+    from command_line import job_files
+
 JOB_TYPE = "stretch-transfer"
 FINAL_JOB_STATUSES = frozenset({"completed", "failed", "canceled"})
 REQUEST_TIMEOUT_SECONDS = 30.0
@@ -87,48 +94,17 @@ class TaskEntry:
 
 
 def read_task_entries(job_file: Path) -> list[TaskEntry]:
-    """The job file's tasks, checked: names, ``after`` lists and output paths."""
+    """The job file's tasks, checked by ``command_line/job_files.py`` exactly as ``batch.py``
+    checks them (every field, names, ``after`` lists, cycles, outputs), so that the farm is
+    never sent a job that its tasks would refuse."""
     try:
-        job = json.loads(Path(job_file).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise JobFileError(f"no job file at {job_file}") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise JobFileError(f"cannot read the job file {job_file}: {error}") from None
-    if not isinstance(job, dict) or job.get("format") != JOB_FORMAT:
-        raise JobFileError(f'{job_file} is not a Stretch Transfer job ("format": "{JOB_FORMAT}")')
-    if job.get("version") != JOB_FORMAT_VERSION:
-        raise JobFileError(
-            f"{job_file} has job format version {job.get('version')!r}; "
-            f"this submitter knows version {JOB_FORMAT_VERSION}"
-        )
-    tasks = job.get("tasks")
-    if not isinstance(tasks, list) or not tasks:
-        raise JobFileError(f"{job_file} lists no tasks")
-
-    entries = []
-    seen: set[str] = set()
-    for index, task in enumerate(tasks):
-        if not isinstance(task, dict):
-            raise JobFileError(f"task {index} of {job_file} is not a JSON object")
-        name = task.get("name", f"task-{index}")
-        if not isinstance(name, str) or not name.strip():
-            raise JobFileError(f"task {index} has no usable name: {name!r}")
-        if name in seen:
-            raise JobFileError(f'two tasks are named "{name}"')
-        seen.add(name)
-        after = task.get("after", [])
-        if not isinstance(after, list) or not all(isinstance(a, str) for a in after):
-            raise JobFileError(f'the "after" of task "{name}" must be a list of task names')
-        entries.append(TaskEntry(index, name, tuple(after), output_folders(task, name)))
-
-    for entry in entries:
-        for other in entry.after:
-            if other not in seen:
-                raise JobFileError(
-                    f'task "{entry.name}" comes after "{other}", which is not a task of this job'
-                )
-    check_for_cycles(entries)
-    return entries
+        job = job_files.load_job(job_file)
+    except job_files.JobError as error:
+        raise JobFileError(str(error)) from None
+    return [
+        TaskEntry(task.index, task.name, task.after, output_folders(task.fields, task.name))
+        for task in job.tasks
+    ]
 
 
 def output_folders(task: dict[str, Any], name: str) -> tuple[str, ...]:
@@ -150,25 +126,6 @@ def output_folders(task: dict[str, Any], name: str) -> tuple[str, ...]:
         if folder not in (".", "") and folder not in folders:
             folders.append(folder)
     return tuple(folders)
-
-
-def check_for_cycles(entries: list[TaskEntry]) -> None:
-    """Refuse tasks that wait for each other in a circle: such a job would never start."""
-    after_by_name = {entry.name: entry.after for entry in entries}
-    done: set[str] = set()
-
-    def visit(name: str, trail: list[str]) -> None:
-        if name in done:
-            return
-        if name in trail:
-            cycle = [*trail[trail.index(name) :], name]
-            raise JobFileError(f"the tasks wait for each other in a cycle: {' -> '.join(cycle)}")
-        for other in after_by_name[name]:
-            visit(other, [*trail, name])
-        done.add(name)
-
-    for entry in entries:
-        visit(entry.name, [])
 
 
 # -- the Flamenco job -----------------------------------------------------------------------------

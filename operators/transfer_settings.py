@@ -14,8 +14,8 @@ from bpy.props import BoolProperty, EnumProperty, PointerProperty, StringPropert
 from .. import api
 from ..blender_data.errors import Problem
 from ..blender_data.mesh_checks import object_problem, target_problem, vertex_count_problem
-from ..blender_data.options import DEFORMED_MODE_ITEMS, METHOD_ITEMS, QUALITY_ITEMS
-from ..blender_data.record_properties import ratio_property
+from ..blender_data.options import DEFORMED_MODE_ITEMS
+from ..blender_data.record_properties import option_properties
 
 
 def _poll_mesh(_self, ob: bpy.types.Object) -> bool:
@@ -59,38 +59,8 @@ class STRETCH_TRANSFER_PG_settings(bpy.types.PropertyGroup):
         default=False,
         description="Transfer onto every selected mesh that matches the source",
     )
-    ratio: ratio_property("0 keeps the target, 1 transfers fully, above 1 exaggerates")
-    keep_static: BoolProperty(
-        name="Keep Unchanged Regions Exact",
-        default=True,
-        description="Vertices the source does not move keep their target positions exactly",
-    )
-    pin_group: StringProperty(
-        name="Pin Group",
-        description=(
-            "Target vertex group held at the target's rest shape; a weight w keeps that share "
-            "of the vertex where the target has it"
-        ),
-    )
-    mask_group: StringProperty(
-        name="Mask Group",
-        description="Target vertex group the new key is limited to (the key's own vertex group)",
-    )
-    bending: BoolProperty(
-        name="Bending Springs", default=True, description="Springs across interior edges"
-    )
-    internal: BoolProperty(
-        name="Internal Springs",
-        default=True,
-        description="Springs through the volume of closed parts",
-    )
-    quality: EnumProperty(name="Quality", items=QUALITY_ITEMS, default="balanced")
-    method: EnumProperty(name="Method", items=METHOD_ITEMS, default="stretch")
-    replace: BoolProperty(
-        name="Replace Existing",
-        default=False,
-        description="Overwrite a target key of the same name instead of adding a new one",
-    )
+    # The options (ratio, method, quality, ...): transfer_option_table.py's rows.
+    __annotations__.update(option_properties())
     key_name: StringProperty(
         name="Key Name",
         description="Name of the new key (empty: named after the source key or object)",
@@ -98,11 +68,6 @@ class STRETCH_TRANSFER_PG_settings(bpy.types.PropertyGroup):
     key_filter: StringProperty(
         name="Only Keys",
         description="Transfer All: only source keys matching this pattern (e.g. mouth*)",
-    )
-    accept_unconverged: BoolProperty(
-        name="Keep Unconverged Results",
-        default=False,
-        description="Write a key even when the solver stops before its tolerance",
     )
 
     # -- what the buttons act on --------------------------------------------------------------

@@ -27,6 +27,7 @@ import inspect
 import re
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 ROOT = Path(__file__).resolve().parents[1]
 for folder in (ROOT, ROOT / "scripts"):
@@ -49,6 +50,7 @@ API_SECTIONS = {
         "TransferPlan",
         "RunningTransfer",
         "default_workers",
+        "available_memory",
     ],
     "The Ratio slider and in-betweens": [
         "set_ratio",
@@ -75,6 +77,8 @@ API_SECTIONS = {
     ],
     "Options": [
         "TransferOptions",
+        "TRANSFER_OPTIONS",
+        "TransferOption",
         "DEFAULT_OPTIONS",
         "QUALITY_PRESETS",
         "QUALITIES",
@@ -101,15 +105,17 @@ API_SECTIONS = {
 }
 
 
-def load_batch():
-    """``batch.py`` as a module (it imports nothing but the standard library until it runs)."""
-    name = "stretch_transfer_batch"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, ROOT / "batch.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module  # its dataclasses look their module up there
-        spec.loader.exec_module(module)
-    return sys.modules[name]
+def load_batch() -> SimpleNamespace:
+    """What the docs take from the command line (``command_line/``, which imports nothing but
+    the standard library until it runs): its parser, exit codes and process size."""
+    from command_line import arguments, exit_codes, job_runs
+
+    return SimpleNamespace(
+        build_parser=arguments.build_parser,
+        EXIT_CODES=exit_codes.EXIT_CODES,
+        PROCESS_BYTES=job_runs.PROCESS_BYTES,
+        source=inspect.getsource(job_runs),
+    )
 
 
 def api_reference(api) -> str:
@@ -138,6 +144,24 @@ def api_reference(api) -> str:
 def _plain(text: str) -> str:
     """Signatures and values without the module paths Blender's import gives them."""
     return re.sub(r"(bl_ext\.[\w.]+\.|blender_data\.\w+\.)", "", text)
+
+
+def transfer_options(api) -> str:
+    """The option table (transfer_option_table.py), one row per option."""
+    rows = [
+        "| option | default | command line | panel | meaning |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for option in api.TRANSFER_OPTIONS:
+        default = getattr(api.DEFAULT_OPTIONS, option.name)
+        shown = "none" if default is None else f"`{default!r}`"
+        line = f"`{option.option}`"
+        if option.kind == "switch":
+            line += f", `--no-{option.option[2:]}`"
+        choices = f" (one of {', '.join(f'`{c}`' for c in option.choice_names)})"
+        meaning = option.description + (choices if option.choices else "")
+        rows.append(f"| `{option.name}` | {shown} | {line} | {option.label} | {meaning} |")
+    return "\n".join(rows) + "\n"
 
 
 def quality_presets(api) -> str:
@@ -238,7 +262,7 @@ def constants_table(api, groups, extra=()) -> str:
 
 def documents(api, batch) -> dict[Path, dict[str, str]]:
     """Each document's generated parts: {path: {part name: text}}."""
-    process = ("batch.PROCESS_BYTES", batch.PROCESS_BYTES, inspect.getsource(batch))
+    process = ("job_runs.PROCESS_BYTES", batch.PROCESS_BYTES, batch.source)
     return {
         ROOT / "docs" / "solver.md": {
             "frame constants": constants_table(api, FRAME_CONSTANTS),
@@ -247,7 +271,10 @@ def documents(api, batch) -> dict[Path, dict[str, str]]:
         ROOT / "docs" / "scale-out.md": {
             "worker memory": constants_table(api, WORKER_CONSTANTS, [process])
         },
-        ROOT / "docs" / "api.md": {"api reference": api_reference(api)},
+        ROOT / "docs" / "api.md": {
+            "transfer options": transfer_options(api),
+            "api reference": api_reference(api),
+        },
         ROOT / "docs" / "extension.md": {"quality presets": quality_presets(api)},
         ROOT / "docs" / "batch.md": {
             "batch options": batch_options(api, batch),
@@ -288,7 +315,7 @@ def main() -> int:
 
     import temporary_folders
 
-    import extension_loader
+    from command_line import extension_loader
 
     os.environ.setdefault("BLENDER_USER_RESOURCES", str(temporary_folders.make("st-docs-")))
     import bpy

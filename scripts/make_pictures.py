@@ -55,7 +55,7 @@ if str(ROOT / "bench") not in sys.path:  # the benchmark cases' error measure
     sys.path.append(str(ROOT / "bench"))
 import temporary_folders  # noqa: E402
 
-import extension_loader  # noqa: E402
+from command_line import extension_loader  # noqa: E402
 
 # Colours (linear RGB) of the panels: inputs in greys and blue, the result stands out.
 SOURCE_COLOUR = (0.30, 0.32, 0.36)

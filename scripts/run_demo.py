@@ -36,7 +36,7 @@ for folder in (ROOT, ROOT / "scripts"):
         sys.path.insert(0, str(folder))
 import temporary_folders  # noqa: E402
 
-import extension_loader  # noqa: E402
+from command_line import extension_loader  # noqa: E402
 
 
 def parse_arguments(argv: list[str]) -> argparse.Namespace:

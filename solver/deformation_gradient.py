@@ -193,7 +193,6 @@ class DeformationGradientSolver:
     ----------
     operator : GradientOperator
         Of the target reference.
-    target_rest : (n, 3) float array
     fixed : (n,) bool array
         Vertices held at given positions. Parts with none are held by a pull of 1e-8 of the
         mean stiffness towards ``guide`` in :meth:`solve`: it fixes their free translation
@@ -207,7 +206,6 @@ class DeformationGradientSolver:
     def __init__(
         self,
         operator: GradientOperator,
-        target_rest: np.ndarray,
         fixed: np.ndarray,
         multigrid: list | None = None,
     ) -> None:

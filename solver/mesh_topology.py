@@ -115,10 +115,6 @@ class PolygonMesh:
         return np.bincount(self.occurrence_edge, minlength=len(self.edges))
 
     @property
-    def n_boundary_edges(self) -> int:
-        return int(np.count_nonzero(self.edge_face_count == 1))
-
-    @property
     def n_nonmanifold_edges(self) -> int:
         return int(np.count_nonzero(self.edge_face_count > 2))
 
@@ -154,10 +150,6 @@ class PolygonMesh:
         """
         count, labels = connected_components(self.adjacency, directed=False)
         return int(count), labels
-
-    def topology_key(self) -> tuple[int, int, int]:
-        """Cheap fingerprint for comparing connectivity of two meshes."""
-        return (self.n_vertices, self.n_polygons, hash(self.indices.tobytes()))
 
 
 def any_corner(mask: np.ndarray, cells: np.ndarray) -> np.ndarray:

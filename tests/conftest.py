@@ -29,7 +29,7 @@ if str(ROOT / "bench") not in sys.path:
     sys.path.append(str(ROOT / "bench"))
 import temporary_folders  # noqa: E402
 
-import extension_loader  # noqa: E402
+from command_line import extension_loader  # noqa: E402
 
 
 def load_shared(relative: str) -> dict:

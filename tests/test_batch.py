@@ -364,7 +364,7 @@ import json, os, runpy, sys
 from pathlib import Path
 import bpy
 sys.path.insert(0, {str(ROOT)!r})
-import extension_loader
+from command_line import extension_loader
 repo = Path({str(tmp_path / "repo")!r})
 repo.mkdir()
 extension_loader.enable(bpy, repo_module="user_installed", make_folder=lambda: repo,
@@ -558,10 +558,14 @@ def test_a_scene_never_runs_its_own_scripts_whatever_the_preferences_say(
     bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
     driver = tmp_path / "trusting.py"  # a user who allowed auto-run in the preferences
     driver.write_text(
-        "import runpy, sys, bpy\n"
+        "import os, runpy, sys, bpy\n"
         "bpy.context.preferences.filepaths.use_scripts_auto_execute = True\n"
         "sys.argv = [sys.argv[1], '--', *sys.argv[2:]]\n"  # the Blender form: bpy is loaded
-        "runpy.run_path(sys.argv[0], run_name='__main__')\n"
+        "try:\n"
+        "    runpy.run_path(sys.argv[0], run_name='__main__')\n"
+        "except SystemExit as leave:  # the Blender form exits; bpy 4.2 crashes in shutdown\n"
+        "    sys.stdout.flush()\n"
+        "    os._exit(leave.code or 0)\n"
     )
     arguments = [scene, *HEADS, "--key", "Smile", "--output", tmp_path / "o.blend"]
     result = subprocess.run(

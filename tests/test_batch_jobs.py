@@ -334,8 +334,13 @@ def test_blenders_own_command_runs_a_task_in_the_blender_it_is_installed_in(
     assert extension._command is not None  # bpy.utils.register_cli_command's handle
     tasks = [dict(THREE_TASKS[1], output="out/command-villain.blend")]
     job = write_job(job_folder, tasks, "command.json")
-    code = extension.batch.command(["--job", str(job), "--task", "villain", "--quiet"])
+    code = extension.command_line.program.command(
+        ["--job", str(job), "--task", "villain", "--quiet"]
+    )
     assert code == 0
     objects = open_blend(bpy_module, job_folder / "out" / "command-villain.blend")
     assert key_names(objects["Villain"]) == ["Smile"]
-    assert extension.batch.command(["--job", str(job), "--task", "nobody", "--quiet"]) == 2
+    assert (
+        extension.command_line.program.command(["--job", str(job), "--task", "nobody", "--quiet"])
+        == 2
+    )

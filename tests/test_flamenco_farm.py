@@ -331,7 +331,8 @@ def assert_same_meshes(farm: dict[str, dict], local: dict[str, dict], what: str)
 # job's folder: the farm's and the local run's folders differ, nothing below them may. A task's
 # record of its input's contents ("inputs") differs where the input is an earlier task's
 # output: Blender writes its memory addresses into a .blend, so two saves of the same scene
-# differ in bytes (the keys and positions, compared above, do not).
+# differ in bytes (the keys and positions, compared above, do not); for the same reason a
+# record of the files a task wrote ("outputs") keeps their names only.
 VOLATILE_FIELD = re.compile(
     r"seconds$|per_second$|^(started|finished|created|time|timestamp|date|host|hostname|pid)$"
 )
@@ -340,7 +341,7 @@ VOLATILE_FIELD = re.compile(
 def comparable(value, folder: Path):
     if isinstance(value, dict):
         return {
-            k: sorted(v) if k == "inputs" else comparable(v, folder)
+            k: sorted(v) if k in ("inputs", "outputs") else comparable(v, folder)
             for k, v in value.items()
             if not VOLATILE_FIELD.search(k)
         }

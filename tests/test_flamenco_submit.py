@@ -23,6 +23,13 @@ def write_job(folder: Path, tasks, **fields) -> Path:
     return path
 
 
+def task(name: str | None, **fields) -> dict:
+    """A task batch.py would run (``name`` None: left unnamed), with ``fields`` changed."""
+    named = {} if name is None else {"name": name}
+    return {**named, "scene": "heads.blend", "source": "Base", "target": "Hero",
+            "all_keys": True, "output": f"out/{name}.blend", **fields}  # fmt: skip
+
+
 HEADS = [
     {"name": "hero", "scene": "heads.blend", "source": "Base", "target": ["Hero"],
      "all_keys": True, "output": "out/hero.blend", "report": "reports/hero.json"},
@@ -51,7 +58,7 @@ def test_the_job_carries_every_tasks_name_after_list_and_output_folders(tmp_path
 
 
 def test_the_output_folder_is_the_one_holding_all_outputs(tmp_path):
-    tasks = [{"name": n, "output": f"shots/sh010/{n}.blend"} for n in ("a", "b")]
+    tasks = [task(n, output=f"shots/sh010/{n}.blend") for n in ("a", "b")]
     job = submit_job.build_job(write_job(tmp_path, tasks), summary_report=None)
     assert job["settings"]["output_folder"] == str(tmp_path / "shots" / "sh010")
     assert job["settings"]["summary_report"] == ""  # no summary task
@@ -67,22 +74,28 @@ def test_a_relative_job_file_is_taken_from_the_current_folder(tmp_path, monkeypa
     assert settings["job_file"] == str(tmp_path / "heads.json")
 
 
+# What batch.py refuses, the submitter refuses with the same line (command_line/job_files.py).
 BAD_JOBS = {
-    "unknown after": ([{"name": "a", "after": ["b"]}], 'task "a" comes after "b", which is not'),
+    "unknown after": ([task("a", after=["b"])], "task 'a' comes after 'b', which no task is"),
     "cycle": (
-        [{"name": "a", "after": ["c"]}, {"name": "b", "after": ["a"]},
-         {"name": "c", "after": ["b"]}],
-        "cycle: a -> c -> b -> a",
+        [task("a", after=["c"]), task("b", after=["a"]), task("c", after=["b"])],
+        "circle",
     ),
-    "waits for itself": ([{"name": "a", "after": ["a"]}], "cycle: a -> a"),
-    "same name twice": ([{"name": "a"}, {"name": "a"}], 'two tasks are named "a"'),
-    "default name taken": ([{"name": "task-1"}, {}], 'two tasks are named "task-1"'),
-    "after not a list": ([{"name": "a"}, {"name": "b", "after": "a"}], "must be a list"),
-    "empty name": ([{"name": " "}], "no usable name"),
-    "output not a path": ([{"name": "a", "output": 3}], 'the "output" of task "a"'),
-    "no tasks": ([], "lists no tasks"),
-    "task not an object": ([["a"]], "task 0 of"),
-}  # fmt: skip
+    "waits for itself": ([task("a", after=["a"])], "comes after itself"),
+    "same name twice": ([task("a"), task("a", output="out/b.blend")], "two tasks are named 'a'"),
+    "default name taken": (
+        [task("task-1"), task(None, output="out/b.blend")],
+        "two tasks are named 'task-1'",
+    ),
+    "after not a name": ([task("a"), task("b", after=3)], '"after" must be a task name'),
+    "empty name": ([task(" ")], '"name" must be a non-empty string'),
+    "output not a path": ([task("a", output=3)], '"output" must be a non-empty string'),
+    "no scene": ([{k: v for k, v in task("a").items() if k != "scene"}], '"scene" is required'),
+    "an unknown field": ([task("a", colour="red")], "unknown field 'colour'"),
+    "frames backwards": ([task("a", frames="3-1")], "comes before the first"),
+    "no tasks": ([], 'expected "tasks": a non-empty list'),
+    "task not an object": ([["a"]], "task 0: expected an object"),
+}
 
 
 @pytest.mark.parametrize("case", BAD_JOBS, ids=list(BAD_JOBS))
@@ -93,14 +106,14 @@ def test_a_job_that_could_not_run_is_refused_before_it_is_sent(case, tmp_path):
 
 
 def test_other_files_than_version_1_jobs_are_refused(tmp_path, monkeypatch):
-    with pytest.raises(submit_job.JobFileError, match="this submitter knows version 1"):
+    with pytest.raises(submit_job.JobFileError, match="reads job files of version 1"):
         submit_job.build_job(write_job(tmp_path, HEADS, version=2))
-    with pytest.raises(submit_job.JobFileError, match="is not a Stretch Transfer job"):
+    with pytest.raises(submit_job.JobFileError, match='expected "format": "stretch-transfer-job"'):
         submit_job.build_job(write_job(tmp_path, HEADS, format="something-else"))
     (tmp_path / "broken.json").write_text("{")
-    with pytest.raises(submit_job.JobFileError, match="cannot read the job file"):
+    with pytest.raises(submit_job.JobFileError, match=r"broken\.json: not JSON"):
         submit_job.build_job(tmp_path / "broken.json")
-    with pytest.raises(submit_job.JobFileError, match="no job file at"):
+    with pytest.raises(submit_job.JobFileError, match="no job file"):
         submit_job.build_job(tmp_path / "missing.json")
     # As outside Blender (another test may have left a .blend open in the bpy module):
     monkeypatch.delitem(sys.modules, "bpy", raising=False)
@@ -117,7 +130,7 @@ def test_the_command_line_prints_the_job_or_says_why_not(tmp_path, capsys):
     assert printed["priority"] == 70 and printed["settings"]["summary_report"] == ""
 
     assert submit_job.main([str(tmp_path / "missing.json"), "--dry-run"]) == 2
-    assert "submit_job: error: no job file at" in capsys.readouterr().err
+    assert "submit_job: error: no job file" in capsys.readouterr().err
     with pytest.raises(SystemExit) as usage:
         submit_job.main([str(job_file)])  # nowhere to send it
     assert usage.value.code == 2 and "--manager is required" in capsys.readouterr().err

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-import job_files  # the repository root's, as batch.py and a farm's submitter read it
+from command_line import job_files  # standard library only, as a farm's submitter reads it
 
 
 def task(name: str, **fields) -> dict:
@@ -40,6 +40,8 @@ BAD_JOBS = {  # tasks, what the one line says
     "frames backwards": ([task("a", frames="3-1")], "comes before the first"),
     "frames not a range": ([task("a", frames="1..4")], '"frames" must be'),
     "frames true": ([task("a", frames=True)], '"frames" must be'),
+    "a method misspelled": ([task("a", method="strech")], '"method" must be one of stretch'),
+    "a switch given as text": ([task("a", bending="no")], '"bending" must be true or false'),
     "report defaults onto the job file": ([task("a", output="job.blend")], "is the job file"),
     "report over another task's scene": (
         [task("a"), task("b", report="heads.blend")],

@@ -61,3 +61,26 @@ def test_the_panel_settings_make_the_same_options(scenes, api):
     assert options.ratio == pytest.approx(0.7)  # a Blender float property holds float32
     expected = api.TransferOptions(ratio=options.ratio, quality="fast", mask_group="lips")
     assert options == api.TransferOptions.from_keywords({"bending": False}, expected)
+
+
+def test_every_place_that_shows_or_reads_an_option_is_made_from_the_one_table(scenes, api):
+    """The panel, the key records, batch.py, job files and TransferOptions: one row each."""
+    from command_line import arguments, job_files
+
+    bpy = scenes.bpy
+    settings = bpy.context.scene.stretch_transfer.bl_rna.properties
+    records = bpy.types.Object.bl_rna.properties["stretch_transfer_keys"].fixed_type.properties
+    parser = arguments.build_parser(api)
+    given = {o for action in parser._actions for o in action.option_strings}
+    assert api.TransferOptions.names() == tuple(o.name for o in api.TRANSFER_OPTIONS)
+    for option in api.TRANSFER_OPTIONS:
+        assert getattr(api.DEFAULT_OPTIONS, option.name) == option.default, option.name
+        shown = settings[option.name]
+        assert (shown.name, shown.description) == (option.label, option.description)
+        if option.kind in ("flag", "switch", "choice"):
+            assert shown.default == option.default, option.name
+        if option.kind == "choice":
+            assert tuple(item.identifier for item in shown.enum_items) == option.choice_names
+        assert (option.name in records) == option.recorded or option.name == "ratio"
+        assert option.option in given, option.option
+        assert option.name in job_files.TASK_FIELDS, option.name

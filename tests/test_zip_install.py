@@ -219,7 +219,13 @@ def test_zip_holds_the_add_on_and_its_wheel_but_no_development_files():
     with zipfile.ZipFile(zip_path) as archive:
         names = [name for name in archive.namelist() if not name.endswith("/")]
         manifest = tomllib.loads(archive.read("blender_manifest.toml").decode("utf-8"))
-    assert {"__init__.py", "api.py", "batch.py", "extension_loader.py", "LICENSE"} <= set(names)
+    assert {
+        "__init__.py",
+        "api.py",
+        "batch.py",
+        "command_line/extension_loader.py",
+        "LICENSE",
+    } <= set(names)
     # The procedural test meshes live in bench/, not in the solver package that ships.
     assert "solver/stretch_transfer.py" in names and "solver/procedural_meshes.py" not in names
     wheels = sorted(name for name in names if name.endswith(".whl"))

@@ -37,12 +37,25 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+if __package__ and "." in __package__:  # inside the extension: bl_ext.<repo>.<id>.command_line
+    from ..transfer_option_table import OPTIONS_BY_NAME, TRANSFER_OPTIONS
+else:  # the top-level package command_line, its folder on sys.path (batch.py, a submitter)
+    from transfer_option_table import OPTIONS_BY_NAME, TRANSFER_OPTIONS
+
 JOB_FORMAT = "stretch-transfer-job"
 JOB_VERSION = 1
 SUMMARY_FORMAT = "stretch-transfer-job-summary"
 
 # What a task may hold: batch.py's long options (``_`` for ``-``) and what JSON type each takes.
 # "path" is a string resolved against the job file's folder; "names" a string or a list of them.
+# The transfer options' fields are the option table's rows.
+_FIELD_OF_KIND = {
+    "flag": "flag",
+    "switch": "switch",
+    "number": "number",
+    "choice": "choice",
+    "vertex group": "string",
+}
 TASK_FIELDS: dict[str, str] = {
     "scene": "path",
     "source": "string",
@@ -55,16 +68,7 @@ TASK_FIELDS: dict[str, str] = {
     "frames": "frames",
     "as_shape_keys": "flag",
     "cache_dir": "path",
-    "ratio": "number",
-    "method": "string",
-    "quality": "string",
-    "pin_group": "string",
-    "mask_group": "string",
-    "keep_static": "switch",
-    "bending": "switch",
-    "internal": "switch",
-    "accept_unconverged": "flag",
-    "replace": "flag",
+    **{option.name: _FIELD_OF_KIND[option.kind] for option in TRANSFER_OPTIONS},
     "output": "path",
     "report": "path",
 }
@@ -141,7 +145,7 @@ class JobTask:
             elif kind == "path":
                 out += [option, str(self.path(name))]
             else:
-                out += [option, str(value)]
+                out.append(f"{option}={value}")  # "=": a value starting with -
         # Keys of the same names are replaced: a task run again writes the same file.
         return [*out, "--replace", "--report", str(self.report)]
 
@@ -369,7 +373,8 @@ def _parse_task(raw: Any, index: int, path: Path) -> JobTask:
         if fields.get(required) in (None, "", []):
             raise JobError(f'{where}: "{required}" is required')
     for key, value in fields.items():
-        problem = _type_problem(TASK_FIELDS[key], value)
+        option = OPTIONS_BY_NAME.get(key)
+        problem = _type_problem(TASK_FIELDS[key], value, option.choice_names if option else ())
         if problem:
             raise JobError(f'{where}: "{key}" {problem}, got {json.dumps(value)}')
     if fields.get("replace") is False:
@@ -380,12 +385,14 @@ def _parse_task(raw: Any, index: int, path: Path) -> JobTask:
     return JobTask(index, name, tuple(after), fields, path.parent)
 
 
-def _type_problem(kind: str, value: Any) -> str | None:
+def _type_problem(kind: str, value: Any, choices: tuple[str, ...] = ()) -> str | None:
     if kind in ("flag", "switch"):
         return None if isinstance(value, bool) else "must be true or false"
     if kind == "number":
         ok = isinstance(value, int | float) and not isinstance(value, bool)
         return None if ok else "must be a number"
+    if kind == "choice":
+        return None if value in choices else f"must be one of {', '.join(choices)}"
     if kind in ("string", "path"):
         return None if isinstance(value, str) and value else "must be a non-empty string"
     if kind == "names":

@@ -21,7 +21,8 @@ from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType
 
-HERE = Path(__file__).resolve().parent
+# The extension's folder (the one holding blender_manifest.toml), above this package.
+HERE = Path(__file__).resolve().parent.parent
 
 
 def extension_id(folder: Path = HERE) -> str:

@@ -1,0 +1,208 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""A job file's tasks run: one by one in this process, or several at once in processes of their
+own, ``after`` waited for; and the tasks' reports merged (``--summary``)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from . import job_files
+from .arguments import parse_arguments
+from .exit_codes import (
+    EXIT_INTERRUPTED,
+    EXIT_MISSING,
+    EXIT_OK,
+    EXIT_USAGE,
+    EXIT_WRITE,
+    PROGRAM,
+    BatchError,
+)
+from .interruptions import Interrupted
+from .single_run import run_once
+
+if TYPE_CHECKING:  # the program hands the extension's api down (see __init__)
+    from .. import api  # noqa: F401
+
+
+def run_job(bpy, api, args: argparse.Namespace) -> int:
+    """``--job FILE --task N|all`` or ``--summary``."""
+    jobs = job_files
+    try:
+        job = jobs.load_job(args.job)
+        if args.summary:
+            return job_summary(api, job, args)
+        tasks = job.in_order() if args.task == "all" else [job.task(args.task)]
+    except jobs.JobError as error:
+        print(f"{PROGRAM}: error: {error}", file=sys.stderr, flush=True)
+        return EXIT_MISSING if error.missing else EXIT_USAGE
+    processes = task_processes(api, args.workers, len(tasks)) if args.task == "all" else 1
+    if processes > 1:
+        threads = max(1, min(args.workers or os.cpu_count() or 1, os.cpu_count() or 1) // processes)
+        return run_tasks_in_processes(bpy, job, tasks, args, processes, threads)
+    codes: dict[str, int] = {}
+    for task in tasks:
+        reason = why_not_run(task, codes, args.skip_done, jobs)
+        if reason is not None:
+            codes[task.name] = reason
+            continue
+        if not args.quiet:
+            print(f"Task '{task.name}'", flush=True)
+        try:
+            task_args = parse_arguments(api, task_arguments(task, args, args.workers))
+        except BatchError as error:
+            print(f"{PROGRAM}: error: task '{task.name}': {error}", file=sys.stderr, flush=True)
+            codes[task.name] = error.code
+            continue
+        codes[task.name] = run_once(bpy, api, task_args, inside_blender=False, task=task)
+        if codes[task.name] >= EXIT_INTERRUPTED:
+            return codes[task.name]  # a signal stops the whole job, not just this task
+    return next((code for code in codes.values() if code != EXIT_OK), EXIT_OK)
+
+
+def task_arguments(task, args: argparse.Namespace, workers: int | None) -> list[str]:
+    """A job task's batch.py arguments, with this run's --quiet and --workers."""
+    extra = (["--quiet"] if args.quiet else []) + ([f"--workers={workers}"] if workers else [])
+    return task.arguments() + extra
+
+
+def why_not_run(task, codes: dict[str, int], skip_done: bool, jobs) -> int | None:
+    """The exit code that stands for ``task`` without running it (a task it comes after
+    failed; or it is done and up to date, with ``--skip-done``), else None: run it."""
+    failed = [name for name in task.after if codes.get(name, EXIT_OK) != EXIT_OK]
+    if failed:
+        print(
+            f"{PROGRAM}: error: task '{task.name}' not run: it comes after '{failed[0]}', "
+            "which failed",
+            file=sys.stderr,
+            flush=True,
+        )
+        return codes[failed[0]]
+    if skip_done and jobs.is_done(task):
+        print(f"Task '{task.name}' is done and up to date: skipped", flush=True)
+        return EXIT_OK
+    return None
+
+
+# What a task process runs: the command line's entry point, beside this package.
+ENTRY_POINT = Path(__file__).resolve().parent.parent / "batch.py"
+
+# A Blender process, the bpy module and a pair's setup take about this much memory before any
+# solve; a worker process is started only where the memory available holds it.
+PROCESS_BYTES = 2_000_000_000
+
+
+def task_processes(api, workers: int | None, tasks: int) -> int:
+    """How many tasks run at once, each in its own process: ``workers`` or every core, never
+    more than the cores, as far as the memory holds a process each (a process runs one .blend
+    at a time)."""
+    if tasks < 2 or workers == 1:
+        return 1
+    cores = min(workers or os.cpu_count() or 1, os.cpu_count() or 1)
+    available = api.available_memory()
+    if available is not None:
+        cores = min(cores, max(1, available // PROCESS_BYTES))
+    return max(1, min(cores, tasks))
+
+
+def run_tasks_in_processes(bpy, job, tasks, args: argparse.Namespace, processes, threads) -> int:
+    """``--task all`` on ``processes`` processes: a task starts once every task it comes after
+    has finished well, each in a Blender (or bpy module) process of its own with ``threads``
+    solve threads. A signal stops them all: each leaves its outputs as it found them."""
+    jobs = job_files
+    codes: dict[str, int] = {}
+    waiting = list(tasks)  # in an order their "after" lists allow
+    running: dict[str, subprocess.Popen] = {}
+    try:
+        while waiting or running:
+            for task in list(waiting):
+                if len(running) >= processes:
+                    break
+                if any(name in running or name in (t.name for t in waiting) for name in task.after):
+                    continue  # what it needs is not finished yet
+                waiting.remove(task)
+                reason = why_not_run(task, codes, args.skip_done, jobs)
+                if reason is not None:
+                    codes[task.name] = reason
+                    continue
+                if not args.quiet:
+                    print(f"Task '{task.name}' (in a process of its own)", flush=True)
+                running[task.name] = subprocess.Popen(task_command(bpy, job, task, args, threads))
+            time.sleep(0.05)
+            for name, process in list(running.items()):
+                if process.poll() is not None:
+                    codes[name] = process_exit_code(name, process.returncode)
+                    del running[name]
+    except Interrupted:
+        for process in running.values():
+            process.send_signal(signal.SIGTERM)
+        for name, process in running.items():
+            codes[name] = process.wait()
+        raise
+    return next((codes[t.name] for t in tasks if codes.get(t.name, EXIT_OK) != EXIT_OK), EXIT_OK)
+
+
+def process_exit_code(name: str, returncode: int) -> int:
+    """A task process's exit code as this run's: a process a signal ended (a crash, or a
+    SIGKILL) has no report and printed nothing, so say so, and count it as shells do."""
+    if returncode >= 0:
+        return returncode
+    number = -returncode
+    try:
+        what = signal.Signals(number).name
+    except ValueError:
+        what = f"signal {number}"
+    print(
+        f"{PROGRAM}: error: task '{name}': its process was ended by {what} (exit "
+        f"{EXIT_INTERRUPTED + number}); its outputs are as they were before it",
+        file=sys.stderr,
+        flush=True,
+    )
+    return EXIT_INTERRUPTED + number
+
+
+def task_command(bpy, job, task, args: argparse.Namespace, threads: int) -> list[str]:
+    """The command line that runs one task of ``job`` in a new process, as this one runs."""
+    own = ["--job", str(job.path), f"--task={task.name}", f"--workers={threads}"]
+    own += ["--quiet"] if args.quiet else []
+    blender = getattr(bpy.app, "binary_path", "")
+    if blender:  # Blender itself: a background Blender with this script
+        return [blender, "--background", "--python", str(ENTRY_POINT), "--", *own]
+    return [sys.executable, str(ENTRY_POINT), *own]
+
+
+def job_summary(api, job, args: argparse.Namespace) -> int:
+    """Every task's report merged: printed, and written to ``--report`` when given."""
+    jobs = job_files
+    merged = jobs.summary(job)
+    if args.report is not None:
+        reads = {"job file": job.path}
+        for task in job.tasks:
+            reads[f"scene of task '{task.name}'"] = task.scene
+            reads[f"output of task '{task.name}'"] = task.output
+            reads[f"report of task '{task.name}'"] = task.report
+        problem = jobs.report_problem(args.report.resolve(), reads)
+        if problem is not None:
+            print(f"{PROGRAM}: error: {problem}", file=sys.stderr, flush=True)
+            return EXIT_USAGE
+        try:
+            api.check_output_paths({"report": args.report.resolve()})
+            api.write_report(args.report.resolve(), merged)
+        except (api.CannotWriteError, OSError) as error:
+            print(f"{PROGRAM}: error: cannot write the summary: {error}", file=sys.stderr)
+            return EXIT_WRITE
+    if not args.quiet:
+        for entry in merged["tasks"]:
+            error = f": {entry['error']}" if entry.get("error") else ""
+            print(f"{entry['name']}: {entry['status']}{error}", flush=True)
+        print(f"{merged['ok']} ok, {merged['failed']} failed", flush=True)
+    codes = [t["exit_code"] for t in merged["tasks"] if t["status"] != "ok"]
+    if not codes:
+        return EXIT_OK
+    return next((code for code in codes if code), EXIT_MISSING)
