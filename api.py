@@ -122,6 +122,7 @@ __all__ = [
     "remove_temporary_files",
     "save_with_caches",
     "set_ratio",
+    "signals_held",
     "target_cache_path",
     "transfer_all_shape_keys",
     "transfer_animation",
@@ -543,6 +544,13 @@ def available_memory() -> int | None:
     """Bytes of memory available to a new process now (None where it cannot be told): what
     a job run sizes its task processes by."""
     return parallel_solves.available_memory()
+
+
+def signals_held() -> AbstractContextManager[list[int]]:
+    """SIGINT and SIGTERM wait while the ``with`` block runs, then act as they would have
+    (it yields the list of those that came). Every file this API writes is made and renamed
+    under it; a script's own steps that must finish together can use it too."""
+    return output_files.signals_held()
 
 
 def claim_outputs(paths: dict[str, str | os.PathLike]) -> AbstractContextManager[None]:

@@ -9,13 +9,14 @@ import shutil
 import signal
 import sys
 import tempfile
+import uuid
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from . import extension_loader
 from .arguments import parse_arguments, script_arguments
 from .exit_codes import EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_USAGE, PROGRAM, BatchError
-from .interruptions import Interrupted, _interrupt, signals_blocked
+from .interruptions import Interrupted, interrupt
 from .job_runs import run_job
 from .single_run import run_once
 
@@ -39,9 +40,11 @@ def load_api(bpy) -> Any:
     """
 
     def temporary_repository() -> Path:
-        with signals_blocked():  # made and remembered for removal: both or neither
-            _temporary_folders.append(Path(tempfile.mkdtemp(prefix="stretch-transfer-batch-")))
-        return _temporary_folders[-1]
+        # Remembered for removal before it is made: a signal in between leaves nothing behind.
+        folder = Path(tempfile.gettempdir()) / f"stretch-transfer-batch-{uuid.uuid4().hex}"
+        _temporary_folders.append(folder)
+        folder.mkdir(mode=0o700)
+        return folder
 
     try:
         extension = extension_loader.enable(
@@ -89,7 +92,7 @@ def run_guarded(arguments: list[str], inside_blender: bool) -> int:
     # every temporary file and folder is removed on the way out.
     previous = {number: signal.getsignal(number) for number in (signal.SIGINT, signal.SIGTERM)}
     for number in previous:
-        signal.signal(number, _interrupt)
+        signal.signal(number, interrupt)
     try:
         code = run(arguments, inside_blender)
     except Interrupted as stop:  # a second signal, before run() could answer

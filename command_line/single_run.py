@@ -26,7 +26,7 @@ from .exit_codes import (
     PROGRAM,
     BatchError,
 )
-from .interruptions import Interrupted, signals_blocked
+from .interruptions import Interrupted
 
 if TYPE_CHECKING:  # the program hands the extension's api down (see __init__)
     from .. import api  # noqa: F401
@@ -341,7 +341,7 @@ def run_once(bpy, api, args: argparse.Namespace, inside_blender: bool, task=None
             if problem is not None:
                 raise BatchError(EXIT_USAGE, problem)
             try:
-                with signals_blocked():
+                with api.signals_held():
                     paths = {"output": args.output.resolve(), "report": args.report.resolve()}
                     api.check_output_paths(paths)
                     run_state.claim(paths)

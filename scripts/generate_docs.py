@@ -69,6 +69,7 @@ API_SECTIONS = {
     "Files": [
         "make_output_folders",
         "claim_outputs",
+        "signals_held",
         "save_with_caches",
         "write_report",
         "target_cache_path",
