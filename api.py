@@ -39,6 +39,7 @@ import bpy
 
 from .blender_data import (
     animation_transfer,
+    mesh_checks,
     output_files,
     pairs,
     parallel_solves,
@@ -60,6 +61,7 @@ from .blender_data.errors import (
 )
 from .blender_data.options import (
     DEFAULT_OPTIONS,
+    DEFORMED_MODE_ITEMS,
     QUALITIES,
     QUALITY_PRESETS,
     RATIO_LIMIT,
@@ -68,6 +70,7 @@ from .blender_data.options import (
 )
 from .blender_data.pairs import Deformed
 from .blender_data.ratio_solving import RatioSolve
+from .blender_data.record_properties import option_properties
 from .blender_data.shape_key_transfer import (
     KeyFilter,
     PendingShapeKey,
@@ -80,6 +83,7 @@ from .transfer_option_table import TRANSFER_OPTIONS, TransferOption
 
 __all__ = [
     "DEFAULT_OPTIONS",
+    "DEFORMED_MODE_ITEMS",
     "QUALITIES",
     "QUALITY_PRESETS",
     "RATIO_LIMIT",
@@ -115,6 +119,7 @@ __all__ = [
     "default_workers",
     "make_output_folders",
     "matching_shape_keys",
+    "option_properties",
     "plan_all_shape_keys",
     "plan_ratio",
     "plan_shape_key",
@@ -124,8 +129,10 @@ __all__ = [
     "set_ratio",
     "signals_held",
     "target_cache_path",
+    "transfer_all_problem",
     "transfer_all_shape_keys",
     "transfer_animation",
+    "transfer_problem",
     "transfer_shape_key",
     "transferred_keys",
     "write_animation",
@@ -404,6 +411,33 @@ def check_targets(
         pairs.check_pair(source, target, checked, deformed)
     if deformed is not None:
         pairs.check_deformed_object(source, deformed)
+
+
+def transfer_problem(
+    source: bpy.types.Object | None,
+    targets: Sequence[bpy.types.Object],
+    deformed: Deformed = None,
+) -> str | None:
+    """Why :func:`transfer_shape_key` from ``source`` (``deformed`` as it takes it) onto each
+    of ``targets`` cannot run, in a sentence, or None: the cheap checks only (objects, meshes,
+    vertex counts, writable targets, the deformed key or object), quick enough for a button's
+    ``poll``. The transfer itself makes every check and raises."""
+    problem = mesh_checks.targets_problem(
+        source, targets, deformed if isinstance(deformed, bpy.types.Object) else None
+    )
+    problem = problem or mesh_checks.deformed_problem(source, deformed)
+    return None if problem is None else str(problem)
+
+
+def transfer_all_problem(
+    source: bpy.types.Object | None, targets: Sequence[bpy.types.Object]
+) -> str | None:
+    """Why :func:`transfer_all_shape_keys` from ``source`` onto each of ``targets`` cannot
+    run, or None (the cheap checks, as :func:`transfer_problem`)."""
+    problem = mesh_checks.targets_problem(source, targets) or mesh_checks.source_keys_problem(
+        source
+    )
+    return None if problem is None else str(problem)
 
 
 def check_frames(frames: range | Sequence[int]) -> range:

@@ -157,3 +157,58 @@ def _edge_set(mesh: bpy.types.Mesh) -> np.ndarray:
     mesh.edges.foreach_get("vertices", pairs)
     pairs = np.sort(pairs.reshape(-1, 2), axis=1)
     return np.unique(pairs, axis=0)
+
+
+# -- why a button cannot run (cheap: for an operator's poll) ------------------------------------
+
+
+def targets_problem(source, targets, deformed=None) -> Problem | None:
+    """Why keys cannot go from ``source`` onto ``targets`` (``deformed``: a deformed object,
+    if one is used), with the cheap checks: objects, meshes, vertex counts, writable targets."""
+    problem = object_problem(source, "source")
+    if problem:
+        return problem
+    if not targets:
+        return Problem("pick a target (or make a mesh the active object)", MissingInputError)
+    for target in targets:
+        problem = (
+            object_problem(target, "target")
+            or target_problem(source, target, deformed)
+            or vertex_count_problem(source, target, "target")
+        )
+        if problem:
+            return problem
+    return None
+
+
+def deformed_problem(source: bpy.types.Object, deformed) -> Problem | None:
+    """Why ``deformed`` (a mesh object, one of the source's key names, or None for the source
+    as evaluated) cannot be the deformed source, with the cheap checks."""
+    if isinstance(deformed, str):
+        keys = source.data.shape_keys
+        if not deformed:
+            return Problem("pick a shape key of the source", MissingInputError)
+        if keys is None or deformed not in keys.key_blocks:
+            return Problem(
+                f"the source '{source.name}' has no shape key '{deformed}'", MissingInputError
+            )
+        if deformed == keys.reference_key.name:
+            return Problem(
+                f"'{deformed}' is the source's basis: pick a deformed key", MissingInputError
+            )
+        return None
+    if deformed is None:
+        return None
+    return object_problem(deformed, "deformed source") or vertex_count_problem(
+        source, deformed, "deformed source"
+    )
+
+
+def source_keys_problem(source: bpy.types.Object) -> Problem | None:
+    """Why the source has no keys to transfer all of, or None."""
+    keys = source.data.shape_keys
+    if keys is None or len(keys.key_blocks) < 2:
+        return Problem(
+            f"the source '{source.name}' has no shape keys to transfer", MissingInputError
+        )
+    return None

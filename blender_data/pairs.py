@@ -168,9 +168,7 @@ def read_deformed(
     if recipe.deformed_mode == "SHAPE_KEY":
         keys = source.data.shape_keys
         if keys is None or recipe.deformed_key not in keys.key_blocks:
-            raise MissingInputError(
-                f"The source '{source.name}' has no shape key '{recipe.deformed_key}'"
-            )
+            require(mesh_checks.deformed_problem(source, recipe.deformed_key))
         return mesh_arrays.shape_key_positions_world(source, recipe.deformed_key), warnings
     if recipe.deformed_mode == "EVALUATED":
         positions = recipe.snapshot

@@ -6,7 +6,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import IntProperty
 
-from ..blender_data import parallel_solves
+from .. import api
 
 PACKAGE = __package__.rsplit(".", 1)[0]  # the extension's own package, e.g. bl_ext.user_default.x
 
@@ -29,7 +29,7 @@ class STRETCH_TRANSFER_AP_preferences(bpy.types.AddonPreferences):
         row = self.layout.row()
         row.prop(self, "workers")
         if self.workers == 0:
-            cores = parallel_solves.default_workers(1)
+            cores = api.default_workers(1)
             row.label(text=f"Automatic: up to {cores} on this machine")
 
 

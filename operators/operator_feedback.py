@@ -10,7 +10,6 @@ from contextlib import contextmanager
 import bpy
 
 from ..api import NotConvergedError, StretchTransferError
-from ..blender_data.errors import Problem
 
 _REDRAW_INTERVAL = 0.25  # seconds between status-line redraws during a long run
 
@@ -65,9 +64,8 @@ def run_reporting_errors(
     return {"FINISHED"}
 
 
-def poll_with_message(cls, problem: Problem | str | None) -> bool:
-    """``poll``'s answer; a problem (a sentence, or a check's ``Problem``) is shown under the
-    greyed-out button."""
+def poll_with_message(cls, problem: str | None) -> bool:
+    """``poll``'s answer; a problem (a sentence) is shown under the greyed-out button."""
     if problem:
         message = str(problem)
         cls.poll_message_set(message[:1].upper() + message[1:])

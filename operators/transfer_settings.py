@@ -12,10 +12,6 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, PointerProperty, StringProperty
 
 from .. import api
-from ..blender_data.errors import Problem
-from ..blender_data.mesh_checks import object_problem, target_problem, vertex_count_problem
-from ..blender_data.options import DEFORMED_MODE_ITEMS
-from ..blender_data.record_properties import option_properties
 
 
 def _poll_mesh(_self, ob: bpy.types.Object) -> bool:
@@ -37,7 +33,7 @@ class STRETCH_TRANSFER_PG_settings(bpy.types.PropertyGroup):
     )
     deformed_mode: EnumProperty(
         name="Source Deformed",
-        items=DEFORMED_MODE_ITEMS,
+        items=api.DEFORMED_MODE_ITEMS,
         default="SHAPE_KEY",
         description="Where the deformed source comes from",
     )
@@ -60,7 +56,7 @@ class STRETCH_TRANSFER_PG_settings(bpy.types.PropertyGroup):
         description="Transfer onto every selected mesh that matches the source",
     )
     # The options (ratio, method, quality, ...): transfer_option_table.py's rows.
-    __annotations__.update(option_properties())
+    __annotations__.update(api.option_properties())
     key_name: StringProperty(
         name="Key Name",
         description="Name of the new key (empty: named after the source key or object)",
@@ -110,55 +106,27 @@ class STRETCH_TRANSFER_PG_settings(bpy.types.PropertyGroup):
 
     # -- why a button cannot run (cheap checks, for poll) ----------------------------------------
 
-    def targets_problem(self, context: bpy.types.Context) -> Problem | str | None:
-        problem = object_problem(self.source, "source")
-        if problem:
-            return problem
+    def targets_problem(self, context: bpy.types.Context) -> str | None:
         targets = self.targets(context)
-        if not targets:
-            if self.to_selected:
-                n = len(self.source.data.vertices)
-                return f"no selected mesh has {n} vertices like the source"
-            return "pick a target (or make a mesh the active object)"
+        if not targets and self.to_selected and _is_mesh(self.source):
+            n = len(self.source.data.vertices)
+            return f"no selected mesh has {n} vertices like the source"
         deformed = self.deformed_object if self.deformed_mode == "OBJECT" else None
-        for target in targets:
-            problem = (
-                object_problem(target, "target")
-                or target_problem(self.source, target, deformed)
-                or vertex_count_problem(self.source, target, "target")
-            )
-            if problem:
-                return problem
-        return None
+        return api.transfer_problem(self.source, targets, deformed)
 
-    def transfer_problem(self, context: bpy.types.Context) -> Problem | str | None:
+    def transfer_problem(self, context: bpy.types.Context) -> str | None:
         """Why Transfer cannot run, or ``None``."""
         problem = self.targets_problem(context)
         if problem:
             return problem
-        if self.deformed_mode == "OBJECT":
-            return object_problem(self.deformed_object, "deformed source") or (
-                vertex_count_problem(self.source, self.deformed_object, "deformed source")
-            )
-        if self.deformed_mode == "SHAPE_KEY":
-            keys = self.source.data.shape_keys
-            if not self.deformed_key:
-                return "pick a shape key of the source"
-            if keys is None or self.deformed_key not in keys.key_blocks:
-                return f"the source '{self.source.name}' has no shape key '{self.deformed_key}'"
-            if self.deformed_key == keys.reference_key.name:
-                return f"'{self.deformed_key}' is the source's basis: pick a deformed key"
-        return None
+        if self.deformed_mode == "OBJECT" and self.deformed_object is None:
+            return "pick a deformed source"
+        return api.transfer_problem(self.source, self.targets(context), self.deformed_argument())
 
-    def transfer_all_problem(self, context: bpy.types.Context) -> Problem | str | None:
+    def transfer_all_problem(self, context: bpy.types.Context) -> str | None:
         """Why Transfer All Shape Keys cannot run, or ``None``."""
         problem = self.targets_problem(context)
-        if problem:
-            return problem
-        keys = self.source.data.shape_keys
-        if keys is None or len(keys.key_blocks) < 2:
-            return f"the source '{self.source.name}' has no shape keys to transfer"
-        return None
+        return problem or api.transfer_all_problem(self.source, self.targets(context))
 
 
 def _is_mesh(ob) -> bool:

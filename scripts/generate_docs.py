@@ -60,6 +60,8 @@ API_SECTIONS = {
         "transferred_keys",
     ],
     "Checks before solving": [
+        "transfer_problem",
+        "transfer_all_problem",
         "check_targets",
         "matching_shape_keys",
         "check_frames",
@@ -80,6 +82,8 @@ API_SECTIONS = {
         "TransferOptions",
         "TRANSFER_OPTIONS",
         "TransferOption",
+        "option_properties",
+        "DEFORMED_MODE_ITEMS",
         "DEFAULT_OPTIONS",
         "QUALITY_PRESETS",
         "QUALITIES",
