@@ -1,0 +1,242 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""A first measurement for targets of another topology (issue 20): register, transfer, bind.
+
+    python bench/other_topology_prototype.py            # every case of makehuman_difftopo_dev
+
+Not product code: a prototype of one route, measured against the baselines the data's README
+gives, to choose the design by numbers. For each case (S, Sd on the base mesh; T, GT on a
+MakeHuman proxy of its own topology):
+
+1. the source is registered onto the target: a similarity fit (centroids, RMS radius), then a
+   non-rigid fit that keeps the source's own Laplacian detail while its vertices are pulled to
+   their closest points on the target, stiffness decreasing (Sumner and Popovic 2004's
+   correspondence phase in its simplest form, no markers);
+2. the same-topology transfer (``solver.transfer``, the default stretch method) from S, Sd onto
+   the registered source S';
+3. each target vertex is bound to its closest point on S' (barycentric, plus an offset along the
+   triangle's frame) and read back on the transferred S'.
+
+Printed and written (``bench/results/other_topology_prototype.md``): rel per case, poses after
+a rigid fit and expressions raw, for this route, for the closest-point offset copy (the README's
+reference figures), and for the same binding read on the source itself, without registration
+(what a Surface Deform bind on the unregistered source does).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import cases  # noqa: F401  (puts the repository root on sys.path, for solver)
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import splu
+from scipy.spatial import cKDTree
+
+from solver import transfer
+from solver.rigid_alignment import fit_rigid
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "makehuman"
+RESULTS = Path(__file__).resolve().parent / "results" / "other_topology_prototype.md"
+# Stiffness of the source's detail against the pull to the target, from stiff to loose.
+STIFFNESS = (10.0, 3.0, 1.0, 0.3, 0.1, 0.03)
+ITERATIONS_PER_STIFFNESS = 3
+
+
+def uniform_laplacian(n: int, faces: np.ndarray) -> sp.csr_matrix:
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    edges = np.unique(np.sort(edges, axis=1), axis=0)
+    a = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    a = (a + a.T).tocsr()
+    degree = np.asarray(a.sum(axis=1)).ravel()
+    return (sp.diags(degree) - a).tocsr()
+
+
+def closest_points_on_triangles(
+    points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, candidates: int = 8
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each point: the closest point on the mesh, its triangle and barycentric weights
+    (searched among the triangles around its ``candidates`` nearest vertices)."""
+    n = len(vertices)
+    corner_face = np.repeat(np.arange(len(faces)), 3)
+    vertex_faces = sp.csr_matrix(
+        (np.ones(len(corner_face)), (faces.ravel(), corner_face)), shape=(n, len(faces))
+    )
+    _, near = cKDTree(vertices).query(points, k=candidates)
+    best_d = np.full(len(points), np.inf)
+    best_p = np.zeros_like(points)
+    best_f = np.zeros(len(points), dtype=np.int64)
+    best_b = np.zeros((len(points), 3))
+    for k in range(candidates):
+        rows = vertex_faces[near[:, k]]
+        counts = np.diff(rows.indptr)
+        point_index = np.repeat(np.arange(len(points)), counts)
+        face_index = rows.indices
+        p, b = _closest_on_triangles(points[point_index], vertices[faces[face_index]])
+        d = np.sum((p - points[point_index]) ** 2, axis=1)
+        order = np.lexsort((d, point_index))
+        first = np.unique(point_index[order], return_index=True)[1]
+        chosen = order[first]
+        owners = point_index[chosen]
+        better = d[chosen] < best_d[owners]
+        owners, chosen = owners[better], chosen[better]
+        best_d[owners], best_p[owners] = d[chosen], p[chosen]
+        best_f[owners], best_b[owners] = face_index[chosen], b[chosen]
+    return best_p, best_f, best_b
+
+
+def _closest_on_triangles(p: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closest points on triangles (Ericson's regions), with barycentric weights."""
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = np.einsum("ij,ij->i", ab, ap), np.einsum("ij,ij->i", ac, ap)
+    bp = p - b
+    d3, d4 = np.einsum("ij,ij->i", ab, bp), np.einsum("ij,ij->i", ac, bp)
+    cp = p - c
+    d5, d6 = np.einsum("ij,ij->i", ab, cp), np.einsum("ij,ij->i", ac, cp)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    w = np.zeros((len(p), 3))
+    denom = va + vb + vc
+    safe = np.where(np.abs(denom) > 1e-30, denom, 1.0)
+    v, u = vb / safe, vc / safe
+    w[:] = np.stack([1 - v - u, v, u], axis=1)
+    corners = [
+        ((d1 <= 0) & (d2 <= 0), (1.0, 0.0, 0.0)),
+        ((d3 >= 0) & (d4 <= d3), (0.0, 1.0, 0.0)),
+        ((d6 >= 0) & (d5 <= d6), (0.0, 0.0, 1.0)),
+    ]
+    edge_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+    t = np.where(edge_ab, d1 / np.where(d1 - d3 != 0, d1 - d3, 1.0), 0.0)
+    w[edge_ab] = np.stack([1 - t, t, 0 * t], axis=1)[edge_ab]
+    edge_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+    t = np.where(edge_ac, d2 / np.where(d2 - d6 != 0, d2 - d6, 1.0), 0.0)
+    w[edge_ac] = np.stack([1 - t, 0 * t, t], axis=1)[edge_ac]
+    edge_bc = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
+    den = (d4 - d3) + (d5 - d6)
+    t = np.where(edge_bc, (d4 - d3) / np.where(den != 0, den, 1.0), 0.0)
+    w[edge_bc] = np.stack([0 * t, 1 - t, t], axis=1)[edge_bc]
+    for mask, corner in corners:
+        w[mask] = corner
+    closest = np.einsum("ij,ijk->ik", w, tri)
+    return closest, w
+
+
+def frames(vertices: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """(f, 3, 3): per triangle, columns edge 1, edge 2 and the unit normal (MakeHuman's frame)."""
+    e1 = vertices[tri[:, 1]] - vertices[tri[:, 0]]
+    e2 = vertices[tri[:, 2]] - vertices[tri[:, 0]]
+    normal = np.cross(e1, e2)
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-30)
+    return np.stack([e1, e2, normal], axis=2)
+
+
+def polar_rotation(m: np.ndarray) -> np.ndarray:
+    u, _, vt = np.linalg.svd(m)
+    d = np.sign(np.linalg.det(u @ vt))
+    u[:, :, 2] *= d[:, None]
+    return u @ vt
+
+
+class Binding:
+    """Each target vertex as a point on a triangle of a source-topology mesh, plus an offset
+    kept in that triangle's rotation (MakeHuman's own proxy convention)."""
+
+    def __init__(self, target: np.ndarray, host: np.ndarray, faces: np.ndarray) -> None:
+        self.faces = faces
+        point, self.face, self.weights = closest_points_on_triangles(target, host, faces)
+        self.host_frames = frames(host, faces[self.face])
+        self.offset = target - point
+
+    def read(self, host_deformed: np.ndarray) -> np.ndarray:
+        tri = self.faces[self.face]
+        base = np.einsum("ij,ijk->ik", self.weights, host_deformed[tri])
+        gradient = frames(host_deformed, tri) @ np.linalg.inv(self.host_frames)
+        return base + np.einsum("ijk,ik->ij", polar_rotation(gradient), self.offset)
+
+
+def register(
+    source: np.ndarray, faces: np.ndarray, target: np.ndarray, target_faces: np.ndarray
+) -> np.ndarray:
+    """The source's vertices moved onto the target's surface, keeping the source's detail."""
+    scale = np.sqrt(np.mean(np.sum((target - target.mean(0)) ** 2, 1))) / np.sqrt(
+        np.mean(np.sum((source - source.mean(0)) ** 2, 1))
+    )
+    moved = (source - source.mean(0)) * scale + target.mean(0)
+    laplacian = uniform_laplacian(len(source), faces)
+    lap2 = (laplacian.T @ laplacian).tocsc()
+    detail = lap2 @ moved
+    for stiffness in STIFFNESS:
+        system = splu((stiffness * lap2 + sp.identity(len(source))).tocsc())
+        for _ in range(ITERATIONS_PER_STIFFNESS):
+            pull, _, _ = closest_points_on_triangles(moved, target, target_faces)
+            moved = system.solve(stiffness * detail + pull)
+    return moved
+
+
+def rel(result, reference, rest, expression: bool) -> float:
+    if not expression:
+        result = fit_rigid(result, reference).apply(result)
+    motion = np.sqrt(np.mean(np.sum((reference - rest) ** 2, 1)))
+    return float(np.sqrt(np.mean(np.sum((result - reference) ** 2, 1))) / motion)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--out", default=str(RESULTS))
+    args = parser.parse_args()
+    data = np.load(DATA / "makehuman_difftopo_dev.npz")
+    source = data["S"].astype(np.float64)
+    faces = data["base_faces_tri"]
+    rows = []
+    registered: dict[str, tuple] = {}
+    for c, name in enumerate(data["case_names"]):
+        group = str(data["group_names"][data["case_group"][c]])
+        d = int(data["case_deform"][c])
+        expression = str(data["deform_kind"][d]) != "pose"
+        target = data[f"{group}_T"].astype(np.float64)
+        reference = data[f"{group}_GT"][d].astype(np.float64)
+        deformed = data["Sd"][d].astype(np.float64)
+        if group not in registered:
+            started = time.perf_counter()
+            host = register(source, faces, target, data[f"{group}_faces_tri"])
+            binding = Binding(target, host, faces)
+            registered[group] = (host, binding, time.perf_counter() - started)
+        host, binding, setup_seconds = registered[group]
+        started = time.perf_counter()
+        host_deformed = transfer(source, deformed, host, faces)
+        ours = binding.read(host_deformed)
+        seconds = time.perf_counter() - started
+        _, nearest = cKDTree(source).query(target)
+        offset_copy = target + (deformed - source)[nearest]
+        unregistered = Binding(target, source, faces).read(deformed)
+        row = (
+            str(name),
+            rel(ours, reference, target, expression),
+            rel(offset_copy, reference, target, expression),
+            rel(unregistered, reference, target, expression),
+            setup_seconds,
+            seconds,
+        )
+        rows.append(row)
+        figures = f"ours {row[1]:.3f} offset copy {row[2]:.3f} bind unregistered {row[3]:.3f}"
+        print(f"{row[0]:58s} {figures}  {row[4]:.1f} s + {row[5]:.1f} s", flush=True)
+    lines = [
+        "Targets of another topology, a first route (`bench/other_topology_prototype.py`): the "
+        "source registered onto the target, the same-topology transfer onto it, each target "
+        "vertex bound to it. rel: poses after a rigid fit, expressions raw.",
+        "",
+        "| case | register + transfer + bind | closest-vertex offset copy | bind to the "
+        "unregistered source | registration and binding, s | transfer and read, s |",
+        "|---|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {r[0]} | {r[1]:.3f} | {r[2]:.3f} | {r[3]:.3f} | {r[4]:.1f} | {r[5]:.1f} |" for r in rows
+    ]
+    Path(args.out).write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
