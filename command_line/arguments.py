@@ -7,6 +7,7 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from . import job_files
 from .exit_codes import EXIT_CODES, EXIT_USAGE, BatchError
 from .job_files import frame_range
 
@@ -236,6 +237,36 @@ def parse_arguments(api, arguments: list[str]) -> argparse.Namespace:
     for name in ("task", "skip_done", "summary"):
         if getattr(args, name):
             raise BatchError(EXIT_USAGE, f"--{name.replace('_', '-')} goes with --job")
+    return check_run_request(args)
+
+
+def task_request(api, task, quiet: bool, workers: int | None) -> argparse.Namespace:
+    """A job task as the run request its command line would be, made from its fields (no
+    argv is written and read back: a name starting with "-" stays a name), checked as a
+    command line is."""
+    args = build_parser(api).parse_args([])  # every option's default
+    args.scene = task.scene
+    for name, kind in job_files.TASK_FIELDS.items():
+        value = task.fields.get(name)
+        if value is None or name in ("scene", "report"):
+            continue
+        if kind == "path":
+            value = task.path(name)
+        elif kind == "names":
+            value = [value] if isinstance(value, str) else list(value)
+        elif kind == "frames":
+            value = job_files.frame_range(value)
+        elif kind == "number":
+            value = float(value)
+        setattr(args, job_files.OPTION_OF_FIELD.get(name, name), value)
+    # Keys of the same names are replaced: a task run again writes the same file.
+    args.replace, args.report, args.quiet, args.workers = True, task.report, quiet, workers
+    return check_run_request(args)
+
+
+def check_run_request(args: argparse.Namespace) -> argparse.Namespace:
+    """The checks of a run's arguments that argparse does not make (a command line's or a
+    job task's); returns them, tidied."""
     missing = [f"--{name}" for name in ("source", "target", "output") if not getattr(args, name)]
     if missing:
         raise BatchError(

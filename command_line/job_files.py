@@ -120,35 +120,6 @@ class JobTask:
     def scene(self) -> Path:
         return self.path("scene")
 
-    def arguments(self) -> list[str]:
-        """The task as ``batch.py`` arguments (the scene first, as under the bpy module)."""
-        out = [str(self.scene)]
-        for name, kind in TASK_FIELDS.items():
-            value = self.fields.get(name)
-            if name in ("scene", "report", "replace") or value is None:
-                continue
-            option = "--" + OPTION_OF_FIELD.get(name, name).replace("_", "-")
-            if kind == "flag":
-                out += [option] if value else []
-            elif kind == "switch":
-                out.append(option if value else "--no-" + option[2:])
-            elif kind == "names":
-                names = [value] if isinstance(value, str) else list(value)
-                if name == "key":
-                    for key_name in names:
-                        out += [option, key_name]
-                else:
-                    out += [option, *names]
-            elif kind == "frames":
-                first, last = frame_range(value)
-                out.append(f"{option}={first}-{last}")  # "=": a negative first frame
-            elif kind == "path":
-                out += [option, str(self.path(name))]
-            else:
-                out.append(f"{option}={value}")  # "=": a value starting with -
-        # Keys of the same names are replaced: a task run again writes the same file.
-        return [*out, "--replace", "--report", str(self.report)]
-
     def digest(self) -> str:
         """What the task asks for, as a digest: a report from other fields is not this task's."""
         text = json.dumps({"fields": self.fields, "after": self.after}, sort_keys=True)

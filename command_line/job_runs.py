@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from . import job_files
-from .arguments import parse_arguments
+from .arguments import task_request
 from .exit_codes import (
     EXIT_INTERRUPTED,
     EXIT_MISSING,
@@ -55,7 +55,7 @@ def run_job(bpy, api, args: argparse.Namespace) -> int:
         if not args.quiet:
             print(f"Task '{task.name}'", flush=True)
         try:
-            task_args = parse_arguments(api, task_arguments(task, args, args.workers))
+            task_args = task_request(api, task, args.quiet, args.workers)
         except BatchError as error:
             print(f"{PROGRAM}: error: task '{task.name}': {error}", file=sys.stderr, flush=True)
             codes[task.name] = error.code
@@ -64,12 +64,6 @@ def run_job(bpy, api, args: argparse.Namespace) -> int:
         if codes[task.name] >= EXIT_INTERRUPTED:
             return codes[task.name]  # a signal stops the whole job, not just this task
     return next((code for code in codes.values() if code != EXIT_OK), EXIT_OK)
-
-
-def task_arguments(task, args: argparse.Namespace, workers: int | None) -> list[str]:
-    """A job task's batch.py arguments, with this run's --quiet and --workers."""
-    extra = (["--quiet"] if args.quiet else []) + ([f"--workers={workers}"] if workers else [])
-    return task.arguments() + extra
 
 
 def why_not_run(task, codes: dict[str, int], skip_done: bool, jobs) -> int | None:

@@ -170,6 +170,26 @@ def test_skip_done_reruns_a_task_whose_scene_changed_after_it_was_read(
     assert "up to date: skipped" in again.stdout
 
 
+def test_a_task_is_run_from_its_fields_so_a_name_starting_with_a_dash_is_a_name(
+    job_folder, bpy_module
+):
+    scene = job_folder / "dashed.blend"
+    bpy_module.ops.wm.open_mainfile(filepath=str(job_folder / "heads.blend"), load_ui=False)
+    bpy_module.data.objects["Villain"].name = "-Villain"
+    bpy_module.ops.wm.save_as_mainfile(filepath=str(scene), check_existing=False, copy=True)
+    task = {**THREE_TASKS[1], "name": "dashed", "scene": "dashed.blend", "target": "-Villain",
+            "pin_group": "-lips", "output": "out/dashed.blend"}  # fmt: skip
+    result = run_batch("--job", write_job(job_folder, [task], "dashed.json"), "--task", "dashed")
+    # The target is found by its name, and the pin group is read as a name too: it is missing.
+    assert result.returncode == 3, result.stdout + result.stderr
+    assert any("-lips" in line for line in error_lines(result)), result.stderr
+    del task["pin_group"]
+    succeeded(run_batch("--job", write_job(job_folder, [task], "dashed.json"), "--task", "dashed"))
+    assert key_names(open_blend(bpy_module, job_folder / "out" / "dashed.blend")["-Villain"]) == [
+        "Smile"
+    ]
+
+
 def test_the_summary_lists_failures_and_a_task_after_a_failure_is_not_run(job_folder):
     tasks = [dict(task) for task in THREE_TASKS]
     tasks[0]["source"] = "Nobody"  # no such object: the task fails with exit code 3

@@ -91,10 +91,8 @@ def test_a_task_reading_an_output_through_a_chain_of_afters_is_accepted(tmp_path
 )  # fmt: skip
 def test_frames_read_the_same_from_a_command_line_and_a_job(value, expected, tmp_path):
     assert job_files.frame_range(value) == expected
-    if isinstance(value, str):  # a task's frames become batch.py's --frames as they were read
-        job = job_files.load_job(write(tmp_path, [task("a", frames=value)]))
-        (given,) = [a for a in job.tasks[0].arguments() if a.startswith("--frames")]
-        assert job_files.frame_range(given.partition("=")[2]) == expected
+    job = job_files.load_job(write(tmp_path, [task("a", frames=value)]))  # accepted at load
+    assert job_files.frame_range(job.tasks[0].fields["frames"]) == expected
 
 
 def test_a_task_selector_that_is_no_index_is_looked_up_as_a_name(tmp_path):
