@@ -19,11 +19,19 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class OptionChoice:
-    """One value of a choice option: its name, the panel's label and its tooltip."""
+    """One value of a choice option: its name, the panel's label and its tooltip (a quality
+    preset: its stopping rule instead, from which the tooltip is made)."""
 
     name: str
     label: str
     description: str
+    tolerance: float | None = None  # a quality: stop when no vertex would move further
+    max_iterations: int | None = None  # a quality: at most this many iterations per stage
+
+
+def tolerance_text(tolerance: float) -> str:
+    """A tolerance as it is written: ``1e-4``, ``3e-6``."""
+    return f"{tolerance:.0e}".replace("e-0", "e-")
 
 
 @dataclass(frozen=True)
@@ -46,6 +54,7 @@ class TransferOption:
     choices: tuple[OptionChoice, ...] = ()
     recorded: bool = False  # kept on each transferred key, to solve it again at another ratio
     metavar: str | None = None
+    limit: float | None = None  # a number: its values lie in [-limit, limit]
 
     @property
     def choice_names(self) -> tuple[str, ...]:
@@ -77,6 +86,7 @@ TRANSFER_OPTIONS: tuple[TransferOption, ...] = (
         "0 keeps the target, 1 transfers fully, above 1 exaggerates",
         "0 keeps the target, 1 transfers fully, above 1 exaggerates",
         metavar="R",
+        limit=10.0,  # the solver's (MAX_RATIO): checked where the two meet
     ),
     TransferOption(
         "method",
@@ -111,11 +121,14 @@ TRANSFER_OPTIONS: tuple[TransferOption, ...] = (
         "Quality",
         "The solver's stopping rule and iteration cap",
         "the solver's tolerance and iteration cap",
-        # Their tooltips are made from the presets' numbers (blender_data/options.py).
+        # "balanced" is the solver's own default tolerance (DEFAULT_TOLERANCE, checked where
+        # the two meet), within 1% of an edge of a far tighter solve on every case measured
+        # (bench/stopping_rule.py); "fast" is for previews and quick looks, "precise" for a
+        # result that must not move when solved again. Their tooltips are made from these.
         choices=(
-            OptionChoice("fast", "Fast", ""),
-            OptionChoice("balanced", "Balanced", ""),
-            OptionChoice("precise", "Precise", ""),
+            OptionChoice("fast", "Fast", "", tolerance=1e-4, max_iterations=300),
+            OptionChoice("balanced", "Balanced", "", tolerance=3e-6, max_iterations=1000),
+            OptionChoice("precise", "Precise", "", tolerance=1e-7, max_iterations=5000),
         ),
         recorded=True,
     ),

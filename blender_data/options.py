@@ -17,10 +17,16 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..solver import DEFAULT_TOLERANCE, MAX_RATIO, METHODS
-from ..transfer_option_table import OPTIONS_BY_NAME, TRANSFER_OPTIONS, TransferOption
+from ..transfer_option_table import (
+    OPTIONS_BY_NAME,
+    TRANSFER_OPTIONS,
+    TransferOption,
+    tolerance_text,
+)
 from .errors import BadOptionError
 
 RATIO_LIMIT = MAX_RATIO  # the solver's ratios: [-RATIO_LIMIT, RATIO_LIMIT]
+assert OPTIONS_BY_NAME["ratio"].limit == RATIO_LIMIT
 
 
 class QualityPreset(NamedTuple):
@@ -34,21 +40,16 @@ class QualityPreset(NamedTuple):
     @property
     def tolerance_text(self) -> str:
         """The tolerance as it is written: ``1e-4``, ``3e-6``."""
-        return f"{self.tolerance:.0e}".replace("e-0", "e-")
+        return tolerance_text(self.tolerance)
 
 
-_QUALITY = OPTIONS_BY_NAME["quality"]
-# "balanced" is the solver's own default, within 1% of an edge of a far tighter solve on every
-# case measured (bench/stopping_rule.py); "fast" is for previews and quick looks, "precise" for
-# a result that must not move when solved again.
+# The quality presets: the option table's (transfer_option_table.py), "balanced" the solver's own.
 QUALITY_PRESETS: dict[str, QualityPreset] = {
-    name: QualityPreset(_QUALITY.choices[k].label, tolerance, cap)
-    for k, (name, tolerance, cap) in enumerate(
-        [("fast", 1e-4, 300), ("balanced", DEFAULT_TOLERANCE, 1000), ("precise", 1e-7, 5000)]
-    )
+    choice.name: QualityPreset(choice.label, choice.tolerance, choice.max_iterations)
+    for choice in OPTIONS_BY_NAME["quality"].choices
 }
 QUALITIES = tuple(QUALITY_PRESETS)
-assert QUALITIES == _QUALITY.choice_names
+assert QUALITY_PRESETS["balanced"].tolerance == DEFAULT_TOLERANCE
 TRANSFER_METHODS = METHODS
 METHOD_ITEMS = tuple((c.name, c.label, c.description) for c in OPTIONS_BY_NAME["method"].choices)
 assert tuple(item[0] for item in METHOD_ITEMS) == TRANSFER_METHODS

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 from . import job_files
 from .exit_codes import EXIT_CODES, EXIT_USAGE, BatchError
-from .job_files import frame_range
+from .job_files import TRANSFER_OPTIONS, frame_range, tolerance_text
 
 if TYPE_CHECKING:  # the program hands the extension's api down (see __init__)
     from .. import api  # noqa: F401
@@ -37,11 +37,18 @@ def _worker_count(text: str) -> int:
     return value
 
 
-def add_option(group, option, default, extra: str | None = None) -> None:
-    """One row of the option table (``api.TRANSFER_OPTIONS``) as a command-line option."""
-    help_text = option.help
-    if extra:
-        help_text += (": " if option.kind == "choice" else "; ") + extra
+def add_option(group, option) -> None:
+    """One row of the option table (transfer_option_table.py) as a command-line option."""
+    default, help_text = option.default, option.help
+    if option.limit is not None:
+        help_text += f"; in [-{option.limit:g}, {option.limit:g}]"
+    presets = [c for c in option.choices if c.tolerance is not None]
+    if presets:
+        help_text += ": " + ", ".join(
+            f"{c.name} (tolerance {tolerance_text(c.tolerance)}, at most {c.max_iterations} "
+            "iterations)"
+            for c in presets
+        )
     how = {
         "flag": {"action": "store_true"},
         "switch": {"action": argparse.BooleanOptionalAction, "default": default},
@@ -58,13 +65,9 @@ def add_option(group, option, default, extra: str | None = None) -> None:
     group.add_argument(option.option, help=help_text, **how)
 
 
-def build_parser(api) -> argparse.ArgumentParser:
-    """The command line; the options' choices and defaults are the API's own."""
-    defaults = api.DEFAULT_OPTIONS
-    qualities = ", ".join(
-        f"{name} (tolerance {preset.tolerance_text}, at most {preset.max_iterations} iterations)"
-        for name, preset in api.QUALITY_PRESETS.items()
-    )
+def build_parser() -> argparse.ArgumentParser:
+    """The command line, its transfer options made from the option table (so that ``--help``
+    needs neither Blender nor the extension)."""
     codes = "\n".join(f"  {code}  {meaning}" for code, meaning in EXIT_CODES.items())
     parser = _Parser(
         prog="batch.py",
@@ -145,10 +148,8 @@ def build_parser(api) -> argparse.ArgumentParser:
         help="where the caches go, as OUTPUT-STEM.TARGET.pc2 (default: beside --output)",
     )
     how = parser.add_argument_group("options (as in the panel)")
-    # What the table's help cannot hold: the solver's limits and the presets' numbers.
-    extra = {"ratio": f"in [-{api.RATIO_LIMIT:g}, {api.RATIO_LIMIT:g}]", "quality": qualities}
-    for option in api.TRANSFER_OPTIONS:
-        add_option(how, option, getattr(defaults, option.name), extra.get(option.name))
+    for option in TRANSFER_OPTIONS:
+        add_option(how, option)
     how.add_argument(
         "--workers",
         type=_worker_count,
@@ -210,8 +211,8 @@ def script_arguments(argv: list[str], inside_blender: bool) -> list[str]:
 JOB_OPTIONS = ("job", "task", "skip_done", "summary", "quiet", "report", "workers")
 
 
-def parse_arguments(api, arguments: list[str]) -> argparse.Namespace:
-    parser = build_parser(api)
+def parse_arguments(arguments: list[str]) -> argparse.Namespace:
+    parser = build_parser()
     args = parser.parse_args(arguments)
     if args.job is not None:
         given = [
@@ -240,11 +241,11 @@ def parse_arguments(api, arguments: list[str]) -> argparse.Namespace:
     return check_run_request(args)
 
 
-def task_request(api, task, quiet: bool, workers: int | None) -> argparse.Namespace:
+def task_request(task, quiet: bool, workers: int | None) -> argparse.Namespace:
     """A job task as the run request its command line would be, made from its fields (no
     argv is written and read back: a name starting with "-" stays a name), checked as a
     command line is."""
-    args = build_parser(api).parse_args([])  # every option's default
+    args = build_parser().parse_args([])  # every option's default
     args.scene = task.scene
     for name, kind in job_files.TASK_FIELDS.items():
         value = task.fields.get(name)

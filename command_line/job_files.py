@@ -37,10 +37,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+# The command line's one door to the option table (the lowest module of the extension);
+# arguments.py takes tolerance_text from here too.
 if __package__ and "." in __package__:  # inside the extension: bl_ext.<repo>.<id>.command_line
-    from ..transfer_option_table import OPTIONS_BY_NAME, TRANSFER_OPTIONS
+    from ..transfer_option_table import (
+        OPTIONS_BY_NAME,
+        TRANSFER_OPTIONS,
+        tolerance_text,
+    )
 else:  # the top-level package command_line, its folder on sys.path (batch.py, a submitter)
-    from transfer_option_table import OPTIONS_BY_NAME, TRANSFER_OPTIONS
+    from transfer_option_table import (  # noqa: F401
+        OPTIONS_BY_NAME,
+        TRANSFER_OPTIONS,
+        tolerance_text,
+    )
 
 JOB_FORMAT = "stretch-transfer-job"
 JOB_VERSION = 1

@@ -31,17 +31,24 @@ if TYPE_CHECKING:  # the program hands the extension's api down (see __init__)
     from .. import api  # noqa: F401
 
 
-def run_job(bpy, api, args: argparse.Namespace) -> int:
-    """``--job FILE --task N|all`` or ``--summary``."""
-    jobs = job_files
+def read_job(args: argparse.Namespace) -> job_files.Job:
+    """The job file of ``--job``, read and checked, and the task ``--task`` names found in it
+    (before Blender is started): a :class:`BatchError` naming what is wrong otherwise."""
     try:
-        job = jobs.load_job(args.job)
-        if args.summary:
-            return job_summary(api, job, args)
-        tasks = job.in_order() if args.task == "all" else [job.task(args.task)]
-    except jobs.JobError as error:
-        print(f"{PROGRAM}: error: {error}", file=sys.stderr, flush=True)
-        return EXIT_MISSING if error.missing else EXIT_USAGE
+        job = job_files.load_job(args.job)
+        if args.task not in (None, "all"):
+            job.task(args.task)
+    except job_files.JobError as error:
+        raise BatchError(EXIT_MISSING if error.missing else EXIT_USAGE, str(error)) from None
+    return job
+
+
+def run_job(bpy, api, args: argparse.Namespace, job: job_files.Job) -> int:
+    """``--job FILE --task N|all`` or ``--summary``, on the job :func:`read_job` read."""
+    jobs = job_files
+    if args.summary:
+        return job_summary(api, job, args)
+    tasks = job.in_order() if args.task == "all" else [job.task(args.task)]
     processes = task_processes(api, args.workers, len(tasks)) if args.task == "all" else 1
     if processes > 1:
         threads = max(1, min(args.workers or os.cpu_count() or 1, os.cpu_count() or 1) // processes)
@@ -55,7 +62,7 @@ def run_job(bpy, api, args: argparse.Namespace) -> int:
         if not args.quiet:
             print(f"Task '{task.name}'", flush=True)
         try:
-            task_args = task_request(api, task, args.quiet, args.workers)
+            task_args = task_request(task, args.quiet, args.workers)
         except BatchError as error:
             print(f"{PROGRAM}: error: task '{task.name}': {error}", file=sys.stderr, flush=True)
             codes[task.name] = error.code

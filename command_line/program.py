@@ -17,7 +17,7 @@ from . import extension_loader
 from .arguments import parse_arguments, script_arguments
 from .exit_codes import EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_USAGE, PROGRAM, BatchError
 from .interruptions import Interrupted, interrupt
-from .job_runs import run_job
+from .job_runs import read_job, run_job
 from .single_run import run_once
 
 if TYPE_CHECKING:  # the program hands the extension's api down (see __init__)
@@ -64,6 +64,13 @@ def run(arguments: list[str], inside_blender: bool) -> int:
     already printed)."""
     api = None
     try:
+        # The arguments and a job file are read before Blender is needed: --help, a typo or
+        # a bad job file are answered without it, in a fraction of a second.
+        try:
+            args = parse_arguments(arguments)
+        except SystemExit as leave:  # --help
+            return int(leave.code or 0)
+        job = None if args.job is None else read_job(args)
         try:
             import bpy
         except ImportError:
@@ -71,18 +78,14 @@ def run(arguments: list[str], inside_blender: bool) -> int:
                 EXIT_USAGE, "no bpy module: run this under Blender, or install the bpy module"
             ) from None
         api = load_api(bpy)
-        try:
-            args = parse_arguments(api, arguments)
-        except SystemExit as leave:  # --help
-            return int(leave.code or 0)
     except BatchError as error:
         print(f"{PROGRAM}: error: {error}", file=sys.stderr, flush=True)
         return error.code
     except Interrupted as stop:
         print(f"{PROGRAM}: error: interrupted by {stop}: nothing was written", file=sys.stderr)
         return EXIT_INTERRUPTED + stop.number
-    if args.job is not None:
-        return run_job(bpy, api, args)
+    if job is not None:
+        return run_job(bpy, api, args, job)
     return run_once(bpy, api, args, inside_blender)
 
 

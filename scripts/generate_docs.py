@@ -139,6 +139,11 @@ def api_reference(api) -> str:
                 out.append(f"#### `{name}{_plain(signature)}`\n")
             elif inspect.isclass(value):
                 out.append(f"#### `{name}` (class)\n")
+            elif name == "TRANSFER_OPTIONS":  # its rows are the table above, not a repr
+                out.append(
+                    f"#### `{name}`\n\nThe option table: [Transfer options](#transfer-options).\n"
+                )
+                continue
             else:
                 out.append(f"#### `{name}`\n\n`{name} = {_plain(repr(value))}`\n")
                 continue
@@ -179,7 +184,7 @@ def quality_presets(api) -> str:
 
 
 def batch_options(api, batch) -> str:
-    parser = batch.build_parser(api)
+    parser = batch.build_parser()
     out = []
     for group in parser._action_groups[2:]:  # after argparse's own two groups
         out += [f"**{group.title[:1].upper() + group.title[1:]}**", ""]

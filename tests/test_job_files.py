@@ -8,6 +8,8 @@ runs; tests/test_batch_jobs.py runs good ones through batch.py.
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -119,3 +121,39 @@ def test_done_means_the_outputs_are_as_written_and_the_scene_as_read(tmp_path):
     assert "changed since it was read" in job_files.why_not_done(a)
     summary = job_files.summary(job)["tasks"][0]
     assert summary["status"] == "out of date" and not summary["up_to_date"]
+
+
+# batch.py with no bpy module to import (as a plain Python without Blender).
+WITHOUT_BLENDER = """
+import runpy, sys
+class NoBpy:
+    def find_spec(self, name, path=None, target=None):
+        if name == "bpy":
+            raise ImportError("no bpy here")
+sys.meta_path.insert(0, NoBpy())
+sys.argv = sys.argv[1:]
+runpy.run_path(sys.argv[0], run_name="__main__")
+"""
+
+
+def run_without_blender(*arguments) -> subprocess.CompletedProcess:
+    batch = Path(__file__).resolve().parents[1] / "batch.py"
+    return subprocess.run(
+        [sys.executable, "-c", WITHOUT_BLENDER, str(batch), *map(str, arguments)],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+
+
+def test_help_and_a_bad_job_file_are_answered_without_blender(tmp_path):
+    shown = run_without_blender("--help")
+    assert shown.returncode == 0, shown.stderr
+    text = " ".join(shown.stdout.split())  # argparse wraps its lines
+    assert "--ratio R" in text and "balanced (tolerance 3e-6, at most 1000 iterations)" in text
+    bad = write(tmp_path, [task("a", method="strech")])
+    refused = run_without_blender("--job", bad, "--task", "all")
+    assert refused.returncode == 2 and '"method" must be one of' in refused.stderr, refused.stderr
+    missing = run_without_blender("--job", tmp_path / "nowhere.json", "--task", "all")
+    assert missing.returncode == 3 and "no job file" in missing.stderr
+    good = write(tmp_path, [task("a")], "good.json")
+    needs_blender = run_without_blender("--job", good, "--task", "a")
+    assert needs_blender.returncode == 2 and "no bpy module" in needs_blender.stderr

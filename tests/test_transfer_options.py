@@ -70,7 +70,7 @@ def test_every_place_that_shows_or_reads_an_option_is_made_from_the_one_table(sc
     bpy = scenes.bpy
     settings = bpy.context.scene.stretch_transfer.bl_rna.properties
     records = bpy.types.Object.bl_rna.properties["stretch_transfer_keys"].fixed_type.properties
-    parser = arguments.build_parser(api)
+    parser = arguments.build_parser()
     given = {o for action in parser._actions for o in action.option_strings}
     assert api.TransferOptions.names() == tuple(o.name for o in api.TRANSFER_OPTIONS)
     for option in api.TRANSFER_OPTIONS:
