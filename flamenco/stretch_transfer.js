@@ -35,8 +35,8 @@ const JOB_TYPE = {
           description: "Where the outputs and reports land (the folder holding all of them; " +
               "filled in by the submitter)" },
         { key: "workers", type: "int32", default: 0, propargs: { min: 0, max: 256 },
-          description: "Processes each task may use (batch.py --workers); 0 leaves " +
-              "batch.py's own default" },
+          description: "Solve threads each task runs on (batch.py --workers K, never more " +
+              "than the Worker's cores); 0 leaves batch.py's default, every core" },
         { key: "skip_done", type: "bool", default: false,
           description: "Skip tasks whose output is already there and up to date " +
               "(batch.py --skip-done), e.g. when submitting a job again after fixing one task" },

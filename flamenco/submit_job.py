@@ -338,7 +338,8 @@ def parse_arguments(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--priority", type=int, default=50, help="Flamenco priority (default 50)")
     parser.add_argument(
         "--workers", type=int, default=0,
-        help="processes per task (batch.py --workers; default: batch.py's own)",
+        help="solve threads per task (batch.py --workers K, never more than the Worker's "
+        "cores; default: every core)",
     )  # fmt: skip
     parser.add_argument(
         "--skip-done", action="store_true",
