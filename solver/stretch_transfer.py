@@ -151,7 +151,6 @@ class Transfer:
     edge_scale = _FromSetup()
     alignment = _FromSetup()
     gradient = _FromSetup()
-    triangle_valid = _FromSetup()
     springs = _FromSetup()
 
     def __init__(
