@@ -23,8 +23,8 @@ same files on every machine. A task's report goes to its output with ``.json`` u
 one. Tasks always replace keys of the same names: a task run twice writes the same file, never
 a ``.001`` key. docs/farm.md describes the format and the commands.
 
-This module needs nothing but the standard library: ``batch.py`` loads it by its path, and a
-farm's submitter reads job files with it.
+This module needs nothing but the standard library and the option table: a farm's submitter
+reads job files with it, without Blender or NumPy.
 """
 
 from __future__ import annotations
@@ -250,22 +250,42 @@ def parse_job(data: Any, path: Path) -> Job:
     return Job(path, tuple(tasks), by_name)
 
 
-def same_file(a: Path, b: Path) -> bool:
-    """Are ``a`` and ``b`` one file (one path, or links to one file)?"""
-    if os.path.normcase(os.path.abspath(a)) == os.path.normcase(os.path.abspath(b)):
-        return True
+def _file_keys(path: Path) -> list:
+    """What makes two paths one file: one path (normalised), or one file on disk (a link)."""
+    keys: list = [os.path.normcase(os.path.abspath(path))]
     try:
-        return os.path.samefile(a, b)
-    except OSError:  # either is not there yet: then only equal paths are one file
-        return False
+        status = os.stat(path)
+        keys.append((status.st_dev, status.st_ino))
+    except OSError:  # not there yet: only its path names it
+        pass
+    return keys
+
+
+def _file_index(named: dict[str, Path]) -> dict:
+    """Each file of ``named`` (what it is, to its path) by its keys, the first named kept: one
+    lookup per path to ask which of them a path is, however many there are."""
+    index: dict = {}
+    for what, path in named.items():
+        for key in _file_keys(path):
+            index.setdefault(key, what)
+    return index
+
+
+def _which(path: Path, index: dict) -> str | None:
+    """Which file of a :func:`_file_index` ``path`` is (what it was named), or None."""
+    return next((index[key] for key in _file_keys(path) if key in index), None)
 
 
 def report_problem(report: Path, reads: dict[str, Path]) -> str | None:
     """Why a report may not be written at ``report`` (None if it may): it must end in ``.json``
     and be none of the files the run or job reads (``reads``: what each is, to its path)."""
-    for what, path in reads.items():
-        if same_file(report, path):
-            return f"the report '{report}' is the {what}: give the report a file of its own"
+    return _report_problem(report, _file_index(reads))
+
+
+def _report_problem(report: Path, reads: dict) -> str | None:
+    what = _which(report, reads)
+    if what is not None:
+        return f"the report '{report}' is the {what}: give the report a file of its own"
     if report.suffix.lower() != REPORT_SUFFIX:
         return f"the report '{report}' is not a {REPORT_SUFFIX} file"
     return None
@@ -273,10 +293,11 @@ def report_problem(report: Path, reads: dict[str, Path]) -> str | None:
 
 def _refuse_report_over_inputs(tasks: list[JobTask], path: Path) -> None:
     """No task's report may be the job file, any task's scene, or not JSON."""
-    reads = {"job file": path}
-    reads.update({f"scene of task '{task.name}'": task.scene for task in tasks})
+    named = {"job file": path}
+    named.update({f"scene of task '{task.name}'": task.scene for task in tasks})
+    reads = _file_index(named)
     for task in tasks:
-        problem = report_problem(task.report, reads)
+        problem = _report_problem(task.report, reads)
         if problem is not None:
             default = (
                 ""
@@ -302,14 +323,14 @@ def _refuse_reads_without_after(
                 waiting += by_name[name].after
         return seen
 
+    writers = _file_index({task.name: task.output for task in tasks})
     for task in tasks:
-        for other in tasks:
-            if other is not task and same_file(task.scene, other.output):
-                if other.name not in before(task):
-                    raise JobError(
-                        f"{where}: task '{task.name}' reads '{task.fields['scene']}', the output "
-                        f'of task \'{other.name}\': add "after": ["{other.name}"]'
-                    )
+        writer = _which(task.scene, writers)
+        if writer is not None and writer != task.name and writer not in before(task):
+            raise JobError(
+                f"{where}: task '{task.name}' reads '{task.fields['scene']}', the output "
+                f'of task \'{writer}\': add "after": ["{writer}"]'
+            )
 
 
 def _refuse_shared_caches(tasks: list[JobTask], where: str) -> None:
