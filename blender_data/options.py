@@ -78,14 +78,19 @@ DEFORMED_MODE_ITEMS = (
 
 def check_ratio(ratio) -> float:
     """``ratio`` as a float within the solver's limits, or a :class:`BadOptionError`."""
-    if isinstance(ratio, bool | str) or not isinstance(ratio, int | float | np.number):
-        raise BadOptionError(f"ratio: expected a number, got {ratio!r}")
-    value = float(ratio)
-    if not (np.isfinite(value) and abs(value) <= RATIO_LIMIT):
-        raise BadOptionError(
-            f"ratio: expected a number in [-{RATIO_LIMIT:g}, {RATIO_LIMIT:g}], got {value!r}"
-        )
-    return value
+    return _check_number(OPTIONS_BY_NAME["ratio"], ratio)
+
+
+def _check_number(option: TransferOption, value: Any) -> float:
+    """``value`` as a finite float, within ``[-limit, limit]`` if the option has a limit."""
+    name, limit = option.name, option.limit
+    if isinstance(value, bool | str) or not isinstance(value, int | float | np.number):
+        raise BadOptionError(f"{name}: expected a number, got {value!r}")
+    number = float(value)
+    if not np.isfinite(number) or (limit is not None and abs(number) > limit):
+        within = "" if limit is None else f" in [-{limit:g}, {limit:g}]"
+        raise BadOptionError(f"{name}: expected a number{within}, got {number!r}")
+    return number
 
 
 def check_option(option: TransferOption, value: Any) -> Any:
@@ -96,11 +101,7 @@ def check_option(option: TransferOption, value: Any) -> Any:
             raise BadOptionError(f"{name}: expected True or False, got {value!r}")
         return bool(value)
     if kind == "number":
-        if name == "ratio":
-            return check_ratio(value)
-        if isinstance(value, bool | str) or not isinstance(value, int | float | np.number):
-            raise BadOptionError(f"{name}: expected a number, got {value!r}")
-        return float(value)
+        return _check_number(option, value)
     if kind == "choice":
         if value not in option.choice_names:
             raise BadOptionError(

@@ -8,13 +8,12 @@ extensions as ``bl_ext.<repository module>.<id>``, with relative imports inside,
 enabled through an extensions repository: the one it already sits in, or a temporary one made
 for this session that links to it (the preferences are not saved).
 
-This module needs nothing but the standard library until it is called with ``bpy``; ``batch.py``
-loads it by its path, before any part of the extension is imported.
+This module needs nothing but the standard library until it is called with ``bpy``: the
+command line imports it before any part of the extension is enabled.
 """
 
 from __future__ import annotations
 
-import importlib
 import sys
 import tomllib
 from collections.abc import Callable
@@ -55,7 +54,7 @@ def enable(
     reuse: str = "this folder",
     default_set: bool = False,
 ) -> ModuleType:
-    """The extension package of ``folder``, enabled, for ``api = importlib.import_module(...)``.
+    """The extension package of ``folder``, enabled (its ``api`` module: :func:`api_module`).
 
     Parameters
     ----------
@@ -87,7 +86,8 @@ def enable(
             return module
     if reuse == "any" and copies:
         return copies[0]
-    addon_utils = importlib.import_module("addon_utils")  # Blender's, on the path after bpy
+    import addon_utils  # Blender's own module, on the path once bpy is imported
+
     names = [f"bl_ext.{repo_module}.{ident}"]
     for repo in bpy.context.preferences.extensions.repos:
         if repo.enabled and repo.directory and Path(repo.directory).resolve() == folder.parent:
@@ -112,5 +112,5 @@ def enable(
 
 
 def api_module(extension: ModuleType) -> ModuleType:
-    """The ``api`` module of an enabled extension package."""
-    return importlib.import_module(f"{extension.__name__}.api")
+    """The ``api`` module of an enabled extension package (its ``__init__`` imports it)."""
+    return extension.api

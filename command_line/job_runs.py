@@ -45,17 +45,16 @@ def read_job(args: argparse.Namespace) -> job_files.Job:
 
 def run_job(bpy, api, args: argparse.Namespace, job: job_files.Job) -> int:
     """``--job FILE --task N|all`` or ``--summary``, on the job :func:`read_job` read."""
-    jobs = job_files
     if args.summary:
         return job_summary(api, job, args)
     tasks = job.in_order() if args.task == "all" else [job.task(args.task)]
     processes = task_processes(api, args.workers, len(tasks)) if args.task == "all" else 1
     if processes > 1:
-        threads = max(1, min(args.workers or os.cpu_count() or 1, os.cpu_count() or 1) // processes)
+        threads = max(1, usable_cores(args.workers) // processes)
         return run_tasks_in_processes(bpy, job, tasks, args, processes, threads)
     codes: dict[str, int] = {}
     for task in tasks:
-        reason = why_not_run(task, codes, args.skip_done, jobs)
+        reason = why_not_run(task, codes, args.skip_done)
         if reason is not None:
             codes[task.name] = reason
             continue
@@ -73,7 +72,7 @@ def run_job(bpy, api, args: argparse.Namespace, job: job_files.Job) -> int:
     return next((code for code in codes.values() if code != EXIT_OK), EXIT_OK)
 
 
-def why_not_run(task, codes: dict[str, int], skip_done: bool, jobs) -> int | None:
+def why_not_run(task, codes: dict[str, int], skip_done: bool) -> int | None:
     """The exit code that stands for ``task`` without running it (a task it comes after
     failed; or it is done and up to date, with ``--skip-done``), else None: run it."""
     failed = [name for name in task.after if codes.get(name, EXIT_OK) != EXIT_OK]
@@ -85,7 +84,7 @@ def why_not_run(task, codes: dict[str, int], skip_done: bool, jobs) -> int | Non
             flush=True,
         )
         return codes[failed[0]]
-    if skip_done and jobs.is_done(task):
+    if skip_done and job_files.is_done(task):
         print(f"Task '{task.name}' is done and up to date: skipped", flush=True)
         return EXIT_OK
     return None
@@ -99,13 +98,19 @@ ENTRY_POINT = Path(__file__).resolve().parent.parent / "batch.py"
 PROCESS_BYTES = 2_000_000_000
 
 
+def usable_cores(workers: int | None) -> int:
+    """``--workers`` (every core when not given), never more than the cores."""
+    cores = os.cpu_count() or 1
+    return min(workers or cores, cores)
+
+
 def task_processes(api, workers: int | None, tasks: int) -> int:
     """How many tasks run at once, each in its own process: ``workers`` or every core, never
     more than the cores, as far as the memory holds a process each (a process runs one .blend
     at a time)."""
     if tasks < 2 or workers == 1:
         return 1
-    cores = min(workers or os.cpu_count() or 1, os.cpu_count() or 1)
+    cores = usable_cores(workers)
     available = api.available_memory()
     if available is not None:
         cores = min(cores, max(1, available // PROCESS_BYTES))
@@ -116,7 +121,6 @@ def run_tasks_in_processes(bpy, job, tasks, args: argparse.Namespace, processes,
     """``--task all`` on ``processes`` processes: a task starts once every task it comes after
     has finished well, each in a Blender (or bpy module) process of its own with ``threads``
     solve threads. A signal stops them all: each leaves its outputs as it found them."""
-    jobs = job_files
     codes: dict[str, int] = {}
     waiting = list(tasks)  # in an order their "after" lists allow
     running: dict[str, subprocess.Popen] = {}
@@ -128,7 +132,7 @@ def run_tasks_in_processes(bpy, job, tasks, args: argparse.Namespace, processes,
                 if any(name in running or name in (t.name for t in waiting) for name in task.after):
                     continue  # what it needs is not finished yet
                 waiting.remove(task)
-                reason = why_not_run(task, codes, args.skip_done, jobs)
+                reason = why_not_run(task, codes, args.skip_done)
                 if reason is not None:
                     codes[task.name] = reason
                     continue
@@ -180,15 +184,14 @@ def task_command(bpy, job, task, args: argparse.Namespace, threads: int) -> list
 
 def job_summary(api, job, args: argparse.Namespace) -> int:
     """Every task's report merged: printed, and written to ``--report`` when given."""
-    jobs = job_files
-    merged = jobs.summary(job)
+    merged = job_files.summary(job)
     if args.report is not None:
         reads = {"job file": job.path}
         for task in job.tasks:
             reads[f"scene of task '{task.name}'"] = task.scene
             reads[f"output of task '{task.name}'"] = task.output
             reads[f"report of task '{task.name}'"] = task.report
-        problem = jobs.report_problem(args.report.resolve(), reads)
+        problem = job_files.report_problem(args.report.resolve(), reads)
         if problem is not None:
             print(f"{PROGRAM}: error: {problem}", file=sys.stderr, flush=True)
             return EXIT_USAGE

@@ -62,7 +62,6 @@ def load_api(bpy) -> Any:
 def run(arguments: list[str], inside_blender: bool) -> int:
     """Do the whole batch job for this script's ``arguments``; returns the exit code (messages
     already printed)."""
-    api = None
     try:
         # The arguments and a job file are read before Blender is needed: --help, a typo or
         # a bad job file are answered without it, in a fraction of a second.

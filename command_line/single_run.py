@@ -328,7 +328,7 @@ def run_once(bpy, api, args: argparse.Namespace, inside_blender: bool, task=None
     report_checked = False
     made = []
     try:
-        wanted = {"output": args.output.resolve()}
+        wanted = {"output": run_state.output}
         if args.report is not None:
             wanted["report"] = args.report.resolve()
         made = api.make_output_folders(wanted)
@@ -337,14 +337,13 @@ def run_once(bpy, api, args: argparse.Namespace, inside_blender: bool, task=None
         if args.report is not None:  # a report that cannot be written is not written
             scene_path = args.scene or (bpy.data.filepath if inside_blender else None)
             reads = {"input .blend file": Path(scene_path)} if scene_path else {}
-            problem = job_files.report_problem(args.report.resolve(), reads)
+            problem = job_files.report_problem(wanted["report"], reads)
             if problem is not None:
                 raise BatchError(EXIT_USAGE, problem)
             try:
                 with api.signals_held():
-                    paths = {"output": args.output.resolve(), "report": args.report.resolve()}
-                    api.check_output_paths(paths)
-                    run_state.claim(paths)
+                    api.check_output_paths(wanted)
+                    run_state.claim(wanted)
                     report_checked = True
             except api.CannotWriteError as error:
                 raise BatchError(EXIT_WRITE, str(error)) from None
