@@ -128,6 +128,8 @@ __all__ = [
     "save_with_caches",
     "set_ratio",
     "signals_held",
+    "start_solve_processes",
+    "stop_solve_processes",
     "target_cache_path",
     "transfer_all_problem",
     "transfer_all_shape_keys",
@@ -203,11 +205,12 @@ def plan_shape_key(
     """Read and check one key for each of ``targets``, to solve them all at once.
 
     The parameters are :func:`transfer_shape_key`'s, with one target or several. Nothing is
-    solved or written: ``plan.solve(workers=None, progress=None)`` solves every key at once (on
-    every core the memory allows, or ``workers`` threads) and returns them for
-    :func:`write_shape_keys`; ``plan.start(workers)`` returns at once with a
-    :class:`RunningTransfer` (``done``, ``total``, ``finished``, ``cancel()``, ``pending()``)
-    for a caller that keeps its window responsive.
+    solved or written: ``plan.solve(workers=None, progress=None, processes=False)`` solves every
+    key at once (on every core the memory allows, or ``workers`` of them: threads, or with
+    ``processes`` this process and worker processes, which use the cores better; the answers
+    are the same) and returns them for :func:`write_shape_keys`; ``plan.start(workers)``
+    returns at once with a :class:`RunningTransfer` (``done``, ``total``, ``finished``,
+    ``cancel()``, ``pending()``) for a caller that keeps its window responsive.
     """
     chosen = TransferOptions.from_keywords(keywords, options)
     return TransferPlan(
@@ -241,6 +244,18 @@ def plan_all_shape_keys(
             )
         ]
     )
+
+
+def start_solve_processes(workers: int | None = None) -> None:
+    """Start, ahead of a ``plan.solve(workers, processes=True)``, the worker processes it will
+    take (each needs a moment to start: it starts while the caller reads its scene).
+    ``workers`` as for that solve (None: every core)."""
+    parallel_solves.start_processes(workers or os.cpu_count() or 1)
+
+
+def stop_solve_processes() -> None:
+    """Stop the worker processes :func:`start_solve_processes` started that no solve took."""
+    parallel_solves.stop_started_processes()
 
 
 def default_workers(n_vertices: int) -> int:

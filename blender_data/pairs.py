@@ -2,15 +2,17 @@
 """A source and a target made ready to solve: checked, read in world space, their solver setup.
 
 Every transfer goes through here: :func:`make_recipe` reads what the deformed source is,
-:func:`prepare_pair` checks that the source and the target match and fetches their (cached)
-solver setup, :func:`read_deformed` reads the deformed source, :func:`solve` solves one shape
-and :func:`to_local` turns the answer into the target's local space, ready to be written.
+:func:`prepare_pair` checks that the source and the target match and reads them (their
+cached solver setup is made on first use), :func:`read_deformed` reads the deformed source,
+:func:`solve` solves one shape and :func:`to_local` turns the answer into the target's local
+space, ready to be written.
 Nothing here writes to Blender.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import threading
+from dataclasses import dataclass, field
 
 import bpy
 import numpy as np
@@ -32,20 +34,47 @@ Deformed = bpy.types.Object | str | None
 
 @dataclass
 class Pair:
-    """A checked source/target pair with its (cached) solver setup."""
+    """A checked source/target pair; its solver setup (cached) is made when first needed.
+
+    The setup waits so that a run solving on several workers makes each pair's setup on the
+    worker that solves its keys, several at once, not one after another before the solves.
+    """
 
     source: bpy.types.Object
     target: bpy.types.Object
-    transfer: Transfer
     source_rest: np.ndarray  # world
+    target_rest: np.ndarray  # world
+    polygons: tuple[np.ndarray, np.ndarray]
+    options: TransferOptions
     target_matrix: np.ndarray
     pins: np.ndarray | None
     target_name: str  # for messages from a solve running off the main thread
     target_state: bytes = b""  # mesh_arrays.shape_fingerprint of the target as it was read
+    _transfer: Transfer | None = field(default=None, repr=False)
+    _setting_up: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     @property
     def n_vertices(self) -> int:
         return len(self.source_rest)
+
+    @property
+    def pair_name(self) -> str:
+        return f"from '{self.source.name}' onto '{self.target_name}'"
+
+    @property
+    def transfer(self) -> Transfer:
+        """The pair's ``Transfer`` (set up on first use, on whichever thread asks first)."""
+        with self._setting_up:
+            if self._transfer is None:
+                self._transfer = solver_bridge.pair_transfer(
+                    self.source_rest,
+                    self.target_rest,
+                    self.polygons,
+                    self.options,
+                    pair_name=self.pair_name,
+                    target_name=self.target_name,
+                )
+            return self._transfer
 
 
 def require_mesh(ob, role: str) -> None:
@@ -138,7 +167,8 @@ def check_deformed_object(source: bpy.types.Object, deformed) -> None:
 
 
 def prepare_pair(source: bpy.types.Object, target, recipe: KeyRecipe) -> Pair:
-    """Check that ``source`` and ``target`` match; read their rest shapes; get the setup."""
+    """Check that ``source`` and ``target`` match and read their rest shapes (the setup is
+    made when first needed: :attr:`Pair.transfer`)."""
     polygons = check_pair(source, target, recipe.options, recipe.deformed_object)
     pins = None
     pin_group = recipe.options.pin_group
@@ -146,17 +176,21 @@ def prepare_pair(source: bpy.types.Object, target, recipe: KeyRecipe) -> Pair:
         weights = mesh_arrays.vertex_group_weights(target, pin_group)
         pins = weights if weights.any() else None
     source_rest = mesh_arrays.rest_positions_world(source)
-    transfer = solver_bridge.pair_transfer(
-        source_rest,
-        mesh_arrays.rest_positions_world(target),
-        polygons,
-        recipe.options,
-        pair_name=f"from '{source.name}' onto '{target.name}'",
-        target_name=target.name,
-    )
+    target_rest = mesh_arrays.rest_positions_world(target)
     matrix = mesh_arrays.world_matrix(target)
     state = mesh_arrays.shape_fingerprint(target)
-    return Pair(source, target, transfer, source_rest, matrix, pins, target.name, state)
+    return Pair(
+        source,
+        target,
+        source_rest,
+        target_rest,
+        polygons,
+        recipe.options,
+        matrix,
+        pins,
+        target.name,
+        state,
+    )
 
 
 def read_deformed(

@@ -15,6 +15,7 @@ The number of workers defaults to every core, within what memory allows for the 
 
 from __future__ import annotations
 
+import itertools
 import os
 import sys
 import threading
@@ -24,7 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..solver import Transfer, TransferResult
+from ..solver import Polygons, Transfer, TransferResult
+from ..solver.solve_processes import RemoteTransfer, SolveProcess
 from . import solver_bridge
 from .key_records import KeyRecipe
 from .pairs import Pair
@@ -52,22 +54,15 @@ class SolveJob:
         return f"'{self.key_name}' onto '{self.pair.target_name}'"
 
 
-class RunningSolves:
-    """Jobs being solved on worker threads; :meth:`results` waits and returns them in order.
-
-    With one worker the jobs are solved on the calling thread, on the pairs' own ``Transfer``
-    objects (what later solves of the same pair, a Ratio slider, reuse).
-    """
+class _Solves:
+    """What both ways of solving jobs at once have: the jobs, the workers, a count of done."""
 
     def __init__(self, jobs: Sequence[SolveJob], workers: int) -> None:
         self.jobs = list(jobs)
         self.workers = max(1, min(int(workers), len(self.jobs) or 1))
         self._cancelled = threading.Event()
-        self._local = threading.local()
-        self._lock = threading.Lock()
+        self._lock = threading.Condition()  # notified as jobs finish
         self._done = 0
-        self._futures: list[Future] = []
-        self._pool: ThreadPoolExecutor | None = None
 
     @property
     def total(self) -> int:
@@ -78,6 +73,33 @@ class RunningSolves:
         """Jobs solved (or failed) so far."""
         with self._lock:
             return self._done
+
+
+def solve_job(job: SolveJob, transfer: Transfer | RemoteTransfer) -> TransferResult:
+    """One job's solve on ``transfer`` (the pair's, a sibling, or one in a solve process)."""
+    return solver_bridge.solve(
+        transfer,
+        job.deformed_world,
+        job.recipe.options,
+        pinned=job.pair.pins,
+        initial=None,
+        target_name=job.pair.target_name,
+        key_name=job.key_name,
+    )
+
+
+class RunningSolves(_Solves):
+    """Jobs being solved on worker threads; :meth:`results` waits and returns them in order.
+
+    With one worker the jobs are solved on the calling thread, on the pairs' own ``Transfer``
+    objects (what later solves of the same pair, a Ratio slider, reuse).
+    """
+
+    def __init__(self, jobs: Sequence[SolveJob], workers: int) -> None:
+        super().__init__(jobs, workers)
+        self._local = threading.local()
+        self._futures: list[Future] = []
+        self._pool: ThreadPoolExecutor | None = None
 
     @property
     def finished(self) -> bool:
@@ -138,18 +160,165 @@ class RunningSolves:
 
     def _solve(self, job: SolveJob, transfer: Transfer) -> TransferResult:
         try:
-            return solver_bridge.solve(
-                transfer,
-                job.deformed_world,
-                job.recipe.options,
-                pinned=job.pair.pins,
-                initial=None,
-                target_name=job.pair.target_name,
-                key_name=job.key_name,
-            )
+            return solve_job(job, transfer)
         finally:
             with self._lock:
                 self._done += 1
+
+
+class ProcessSolves(_Solves):
+    """Jobs solved on this process and on worker processes: the same interface as
+    :class:`RunningSolves`, and the same answers, bitwise.
+
+    Threads share the interpreter's lock, and a solve spends much of its time in Python between
+    NumPy calls; worker processes do not. One worker solves here, on the pairs' own
+    ``Transfer`` objects; each other one is a :class:`~solver.solve_processes.SolveProcess`
+    (a plain Python with the solver, no Blender), which makes its own setup of each pair it
+    solves. The jobs, in order (pair after pair), are cut into one run per worker, so each
+    worker sets up few pairs; a worker that finishes its run takes jobs from the end of the
+    longest one left. Nothing of Blender is touched off the main thread.
+    """
+
+    def __init__(self, jobs: Sequence[SolveJob], workers: int) -> None:
+        super().__init__(jobs, workers)
+        self._results: list[TransferResult | None] = [None] * len(self.jobs)
+        self._errors: list[BaseException | None] = [None] * len(self.jobs)
+        cut = [len(self.jobs) * k // self.workers for k in range(self.workers + 1)]
+        self._runs = [list(range(a, b)) for a, b in itertools.pairwise(cut)]
+        self._processes: list[SolveProcess] = []
+        self._threads: list[threading.Thread] = []
+
+    @property
+    def finished(self) -> bool:
+        return bool(self._threads) and not any(t.is_alive() for t in self._threads)
+
+    def start(self) -> ProcessSolves:
+        """Start the workers (returns at once)."""
+        if self._threads:
+            return self
+        try:
+            self._processes = [
+                _started.pop() if _started else SolveProcess() for _ in range(self.workers - 1)
+            ]
+        except OSError:  # no process can be started here: the worker here solves them all
+            self._processes = []
+        stop_started_processes()  # any more than this run takes
+        workers = [self._solve_here, *(self._serve(p) for p in self._processes)]
+        self._threads = [
+            threading.Thread(target=work, args=(index,), name=f"stretch-transfer-{index}")
+            for index, work in enumerate(workers)
+        ]
+        for thread in self._threads:
+            thread.start()
+        return self
+
+    def cancel(self) -> None:
+        """Solve nothing more: the worker processes are stopped, the worker here finishes the
+        job it is on unseen."""
+        self._cancelled.set()
+        for process in self._processes:
+            process.close()
+
+    def results(self, progress: Progress | None = None) -> list[TransferResult]:
+        """Every job's result, in order; the first job's error (in order) is raised, after the
+        others have stopped. ``progress(done, total, what)`` is called as jobs finish."""
+        self.start()
+        try:
+            with self._lock:
+                while not self.finished:
+                    if progress is not None:
+                        progress(self._done, self.total, self._solving())
+                    self._lock.wait(0.5)
+        except BaseException:
+            self.cancel()
+            raise
+        finally:
+            for thread in self._threads:
+                thread.join()
+            for process in self._processes:
+                process.close()
+        errors = [e for e in self._errors if e is not None]
+        for error in errors:  # a job's own error first, before any it cancelled
+            if not isinstance(error, Cancelled):
+                raise error
+        if errors or self._cancelled.is_set():
+            raise errors[0] if errors else Cancelled()
+        if progress is not None:
+            progress(self.total, self.total, "")
+        return list(self._results)
+
+    def _solving(self) -> str:
+        left = [run[0] for run in self._runs if run]
+        return self.jobs[min(left)].what if left else ""
+
+    def _next(self, worker: int) -> int | None:
+        """The next job of ``worker``'s run, or the last of the longest run left."""
+        with self._lock:
+            if self._cancelled.is_set():
+                return None
+            run = self._runs[worker]
+            if run:
+                return run.pop(0)
+            longest = max(self._runs, key=len)
+            return longest.pop() if longest else None
+
+    def _finish(self, index: int, result=None, error: BaseException | None = None) -> None:
+        with self._lock:
+            self._results[index], self._errors[index] = result, error
+            self._done += 1
+            if error is not None:
+                self._cancelled.set()
+            self._lock.notify_all()
+
+    def _work(self, worker: int, transfer_for: Callable[[Pair], object]) -> None:
+        while (index := self._next(worker)) is not None:
+            job = self.jobs[index]
+            try:
+                result = solve_job(job, transfer_for(job.pair))
+            except BaseException as error:
+                self._finish(index, error=Cancelled() if self._cancelled.is_set() else error)
+            else:
+                self._finish(index, result)
+
+    def _solve_here(self, worker: int) -> None:
+        self._work(worker, lambda pair: pair.transfer)
+
+    def _serve(self, process: SolveProcess) -> Callable[[int], None]:
+        remotes: dict[int, object] = {}
+
+        def remote(pair: Pair) -> object:
+            key = id(pair)
+            if key not in remotes:
+                remotes[key] = process.transfer(
+                    key,
+                    pair.source_rest,
+                    pair.target_rest,
+                    Polygons(*pair.polygons),
+                    **solver_bridge.transfer_kwargs(pair.options),
+                )
+            return remotes[key]
+
+        return lambda worker: self._work(worker, remote)
+
+
+# Worker processes started ahead of a run (:func:`start_processes`), for its ProcessSolves.
+_started: list[SolveProcess] = []
+
+
+def start_processes(workers: int) -> None:
+    """Start the worker processes that a run of ``workers`` solves at once will take (a new
+    process takes a moment to import the solver: it does so while the run reads its scene)."""
+    count = min(int(workers), os.cpu_count() or 1) - 1
+    try:
+        while len(_started) < count:
+            _started.append(SolveProcess())
+    except OSError:
+        pass  # the run solves on fewer
+
+
+def stop_started_processes() -> None:
+    while _started:
+        _started.pop().close()
 
 
 class Cancelled(Exception):

@@ -167,11 +167,17 @@ def plan_all_shape_keys(
     return plans
 
 
-def start_solving(plans: Sequence[KeyPlan], workers: int | None) -> parallel_solves.RunningSolves:
-    """The plans' solves, on ``workers`` threads (None: every core the memory allows)."""
+def start_solving(
+    plans: Sequence[KeyPlan], workers: int | None, processes: bool = False
+) -> parallel_solves.RunningSolves | parallel_solves.ProcessSolves:
+    """The plans' solves on ``workers`` threads (None: every core the memory allows), or with
+    ``processes`` on this process and worker processes."""
     largest = max((plan.job.pair.n_vertices for plan in plans), default=1)
     count = parallel_solves.default_workers(largest, workers)
-    return parallel_solves.RunningSolves([plan.job for plan in plans], count)
+    jobs = [plan.job for plan in plans]
+    if processes and count > 1:
+        return parallel_solves.ProcessSolves(jobs, count)
+    return parallel_solves.RunningSolves(jobs, count)
 
 
 def finish(plans: Sequence[KeyPlan], results: Sequence) -> list[PendingShapeKey]:
@@ -192,12 +198,16 @@ def finish(plans: Sequence[KeyPlan], results: Sequence) -> list[PendingShapeKey]
 
 
 def solve_plans(
-    plans: Sequence[KeyPlan], workers: int | None = 1, progress: Progress | None = None
+    plans: Sequence[KeyPlan],
+    workers: int | None = 1,
+    progress: Progress | None = None,
+    processes: bool = False,
 ) -> list[PendingShapeKey]:
-    """Solve the plans (on ``workers`` threads) and return the keys, ready to write."""
+    """Solve the plans (on ``workers`` threads, or processes) and return the keys, ready to
+    write."""
     if not plans:
         return []
-    return finish(plans, start_solving(plans, workers).results(progress))
+    return finish(plans, start_solving(plans, workers, processes).results(progress))
 
 
 @dataclass
@@ -216,9 +226,12 @@ class TransferPlan:
         return len(self.keys)
 
     def solve(
-        self, workers: int | None = None, progress: Progress | None = None
+        self,
+        workers: int | None = None,
+        progress: Progress | None = None,
+        processes: bool = False,
     ) -> list[PendingShapeKey]:
-        return solve_plans(self.keys, workers, progress)
+        return solve_plans(self.keys, workers, progress, processes)
 
     def start(self, workers: int | None = None) -> RunningTransfer:
         return RunningTransfer(self.keys, start_solving(self.keys, workers).start())

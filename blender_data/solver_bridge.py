@@ -25,6 +25,7 @@ import numpy as np
 
 from ..solver import Polygons, Transfer, TransferResult
 from ..solver.lru_cache import LRUCache
+from ..solver.solve_processes import WorkerError
 from .errors import BadOptionError, NotConvergedError
 from .options import QUALITY_PRESETS, TransferOptions
 
@@ -140,6 +141,14 @@ def solve(
     except FloatingPointError as error:
         raise NotConvergedError(
             f"Cannot solve {what}: {error}", None, target_name, key_name
+        ) from error
+    except WorkerError as error:
+        raise NotConvergedError(
+            f"Cannot solve {what}: {error} before it answered (out of memory, or killed); "
+            "nothing was written",
+            None,
+            target_name,
+            key_name,
         ) from error
 
 

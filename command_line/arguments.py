@@ -154,9 +154,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--workers",
         type=_worker_count,
         metavar="K",
-        help="solves at once: the keys of every target on K threads; with --job --task all, up "
-        "to K tasks at once, each in a process of its own (default: every core; never more than "
-        "the cores, nor than the memory holds)",
+        help="solves at once: the keys of every target by K workers (this process and K - 1 "
+        "solve processes); with --job --task all, up to K tasks at once, each in a process of "
+        "its own (default: every core; never more than the cores, nor than the memory holds)",
     )
     out = parser.add_argument_group("output")
     out.add_argument(

@@ -120,7 +120,7 @@ def task_processes(api, workers: int | None, tasks: int) -> int:
 def run_tasks_in_processes(bpy, job, tasks, args: argparse.Namespace, processes, threads) -> int:
     """``--task all`` on ``processes`` processes: a task starts once every task it comes after
     has finished well, each in a Blender (or bpy module) process of its own with ``threads``
-    solve threads. A signal stops them all: each leaves its outputs as it found them."""
+    solve workers. A signal stops them all: each leaves its outputs as it found them."""
     codes: dict[str, int] = {}
     waiting = list(tasks)  # in an order their "after" lists allow
     running: dict[str, subprocess.Popen] = {}

@@ -143,7 +143,7 @@ class BatchRun:
         return self.api.TransferOptions.from_dict(values)
 
     def solve(self) -> None:
-        """Every key of every target solved at once (on ``--workers`` threads), then each
+        """Every key of every target solved at once (on ``--workers`` processes), then each
         target's animation, frame after frame."""
         args, api, options = self.args, self.api, self.transfer_options
         plans = []
@@ -167,9 +167,10 @@ class BatchRun:
                     )
                 )
         everything = api.TransferPlan([key for plan in plans for key in plan.keys])
-        self.lap("read and set up")
-        pending = everything.solve(workers=args.workers)
-        self.lap("solve keys")
+        self.lap("read")
+        # Worker processes: threads share the interpreter and gain far less from a second core.
+        pending = everything.solve(workers=args.workers, processes=True)
+        self.lap("set up and solve keys")
         for item in pending:  # in the order planned: target after target
             work = next(w for w in self.work if w.target == item.target)
             work.keys.append(item)
@@ -351,6 +352,8 @@ def run_once(bpy, api, args: argparse.Namespace, inside_blender: bool, task=None
             run_state.transfer_options = run_state.options()
             if task is not None:  # what --skip-done compares: the scene as read, not as left
                 run_state.read_digest = job_files.file_digest(task.scene)
+            if args.workers != 1:  # they start while the scene is read
+                api.start_solve_processes(args.workers)
             scene = run_state.open_scene()
             output = run_state.output
             run_state.output_is_input = output.exists() and os.path.samefile(output, scene)
@@ -363,6 +366,7 @@ def run_once(bpy, api, args: argparse.Namespace, inside_blender: bool, task=None
         except api.StretchTransferError as error:
             raise BatchError(exit_code_for(api, error), str(error)) from None
         finally:
+            api.stop_solve_processes()
             run_state.discard()
         code, message, status = EXIT_OK, None, "ok"
     except BatchError as error:

@@ -35,7 +35,7 @@ const JOB_TYPE = {
           description: "Where the outputs and reports land (the folder holding all of them; " +
               "filled in by the submitter)" },
         { key: "workers", type: "int32", default: 0, propargs: { min: 0, max: 256 },
-          description: "Solve threads each task runs on (batch.py --workers K, never more " +
+          description: "Solves each task runs at once (batch.py --workers K, never more " +
               "than the Worker's cores); 0 leaves batch.py's default, every core" },
         { key: "skip_done", type: "bool", default: false,
           description: "Skip tasks whose output is already there and up to date " +

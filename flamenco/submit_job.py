@@ -338,7 +338,7 @@ def parse_arguments(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("--priority", type=int, default=50, help="Flamenco priority (default 50)")
     parser.add_argument(
         "--workers", type=int, default=0,
-        help="solve threads per task (batch.py --workers K, never more than the Worker's "
+        help="solves at once per task (batch.py --workers K, never more than the Worker's "
         "cores; default: every core)",
     )  # fmt: skip
     parser.add_argument(

@@ -50,6 +50,8 @@ API_SECTIONS = {
         "TransferPlan",
         "RunningTransfer",
         "default_workers",
+        "start_solve_processes",
+        "stop_solve_processes",
         "available_memory",
     ],
     "The Ratio slider and in-betweens": [

@@ -35,7 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .deformation_gradient import GradientOperator, deformation_gradients
-from .matrices_3x3 import polar_rotations, rotation_angles, scale_rotations
+from .matrices_3x3 import polar_rotations, rotation_angles, scale_rotations, weighted_sum
 from .mesh_geometry import triangle_normals
 from .mesh_hierarchy import CoarseLevel
 from .sparse_factorization import FactorizedSPD
@@ -238,12 +238,12 @@ def bulk_rotation(rotations: np.ndarray, mass: np.ndarray, within: float) -> np.
     flat = rotations.reshape(-1, 9)
     # Angle between rotations A and B: trace(A^T B) = 1 + 2 cos(angle).
     agree = np.cos(within) * 2.0 + 1.0
-    shared = flat @ candidates.reshape(-1, 9).T > agree
-    best = int(np.argmax(mass @ shared))
+    shared = np.einsum("nk,ck->nc", flat, candidates.reshape(-1, 9)) > agree
+    best = int(np.argmax(np.einsum("n,nc->c", mass, shared.astype(np.float64))))
     members = shared[:, best]
     if mass[members].sum() < 0.5 * total:
         return None
-    return polar_rotations((mass[members] @ flat[members]).reshape(1, 3, 3))[0]
+    return polar_rotations(weighted_sum(mass[members], flat[members]).reshape(1, 3, 3))[0]
 
 
 def corner_weights(

@@ -3,11 +3,25 @@
 
 Vectorised over the first axis: a transfer handles one matrix per triangle or vertex, hundreds
 of thousands at once, where LAPACK's one-matrix-at-a-time routines would be slow.
+
+Products over many points are NumPy's own loops (einsum), not BLAS: BLAS splits a long product
+over its threads in a way that depends on how many it has, so the last bits of an answer
+would change with the machine's cores, or between a worker process and its caller.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+
+def apply_3x3(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """(n, 3) ``points`` mapped by one (3, 3) ``matrix``: ``points @ matrix.T``."""
+    return np.einsum("nj,ij->ni", points, matrix)
+
+
+def weighted_sum(weights: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """``weights @ rows`` for (n,) ``weights`` and (n, k) ``rows``: the rows' weighted sum."""
+    return np.einsum("n,nk->k", weights, rows)
 
 
 def cofactor_3x3(m: np.ndarray) -> np.ndarray:

@@ -144,12 +144,12 @@ def conjugate_gradients(
     """Preconditioned CG for several right sides at once (columns of ``rhs``, solved jointly)."""
     x = np.zeros_like(rhs) if x0 is None else np.array(x0, dtype=np.float64)
     r = rhs - matrix @ x
-    target = relative_tolerance * max(float(np.linalg.norm(rhs)), 1e-300)
+    target = relative_tolerance * max(float(np.sqrt(np.einsum("ij,ij->", rhs, rhs))), 1e-300)
     z = preconditioner(r)
     p = z.copy()
     rz = np.einsum("ij,ij->j", r, z)
     for k in range(max_iterations):
-        if float(np.linalg.norm(r)) <= target:
+        if float(np.sqrt(np.einsum("ij,ij->", r, r))) <= target:
             return x, k
         ap = matrix @ p
         alpha = rz / np.maximum(np.einsum("ij,ij->j", p, ap), 1e-300)

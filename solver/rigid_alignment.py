@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .matrices_3x3 import apply_3x3, weighted_sum
+
 
 @dataclass(frozen=True)
 class RigidMotion:
@@ -17,7 +19,7 @@ class RigidMotion:
     scale: float = 1.0
 
     def apply(self, points: np.ndarray) -> np.ndarray:
-        return self.scale * points @ self.rotation.T + self.translation
+        return self.scale * apply_3x3(points, self.rotation) + self.translation
 
 
 def fit_rigid(
@@ -40,18 +42,18 @@ def fit_rigid(
     if total <= 0 or len(source) == 0:
         return RigidMotion(np.eye(3), np.zeros(3))
     w = w / total
-    mu_s = w @ source
-    mu_t = w @ target
+    mu_s = weighted_sum(w, source)
+    mu_t = weighted_sum(w, target)
     a = source - mu_s
     b = target - mu_t
-    cov = (w[:, None] * b).T @ a
+    cov = np.einsum("n,ni,nj->ij", w, b, a)
     u, sigma, vt = np.linalg.svd(cov)
     d = np.ones(3)
     d[2] = np.sign(np.linalg.det(u @ vt)) or 1.0
     rotation = u @ np.diag(d) @ vt
     scale = 1.0
     if with_scale:
-        var = float(w @ np.einsum("ij,ij->i", a, a))
+        var = float(np.einsum("n,ni,ni->", w, a, a))
         scale = float(sigma @ d) / var if var > 0 else 1.0
     return RigidMotion(rotation, mu_t - scale * rotation @ mu_s, scale)
 
@@ -72,7 +74,7 @@ def is_mirror_image(source: np.ndarray, target: np.ndarray) -> bool:
         return False
     a = source - source.mean(axis=0)
     b = target - target.mean(axis=0)
-    linear = (b.T @ a) @ np.linalg.pinv(a.T @ a)
+    linear = np.einsum("ni,nj->ij", b, a) @ np.linalg.pinv(np.einsum("ni,nj->ij", a, a))
     sigma = np.linalg.svd(linear, compute_uv=False)
     if not sigma[0] > 0 or sigma[2] < FLAT_MAP * sigma[0]:
         return False

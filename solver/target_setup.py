@@ -29,7 +29,7 @@ from .gradient_ambiguity import (
     own_rotations,
 )
 from .local_frames import RotationField, rest_rotation_field
-from .matrices_3x3 import cofactor_3x3, inverse_3x3
+from .matrices_3x3 import apply_3x3, cofactor_3x3, inverse_3x3
 from .mesh_geometry import spring_lengths, triangle_normals
 from .mesh_hierarchy import build_hierarchy
 from .mesh_topology import PolygonMesh, any_corner, polygon_mesh
@@ -235,7 +235,7 @@ class TargetSetup:
         """The rotation field of :mod:`solver.local_frames` for this pair (a subclass may find
         another: bench/coordinate_invariance.py measures the variants that way)."""
         return rest_rotation_field(
-            self.source_rest @ self.alignment.rotation.T,
+            apply_3x3(self.source_rest, self.alignment.rotation),
             self.target_rest,
             self.triangles,
             self.gradient,
@@ -255,7 +255,7 @@ class TargetSetup:
             new = rows[~self._own_known[rows]]
             if len(new):
                 self._own[new] = own_rotations(
-                    self.source_rest @ self.alignment.rotation.T,
+                    apply_3x3(self.source_rest, self.alignment.rotation),
                     self.target_rest,
                     self.gradient.valid[new],
                     self.triangles[new],
@@ -366,7 +366,7 @@ class TargetSetup:
         """The source rest and ``deformed`` in the aligned source's axes (turned by the global
         alignment, not yet scaled: the guide scales the offsets)."""
         rotation = self.alignment.rotation
-        return self.source_rest @ rotation.T, deformed @ rotation.T
+        return apply_3x3(self.source_rest, rotation), apply_3x3(deformed, rotation)
 
     # -- what every stage of a solve asks of the pair -------------------------------------------
 

@@ -40,6 +40,37 @@ def test_keys_solved_on_two_workers_equal_those_solved_on_one(api, heads):
     assert calls == sorted(calls) and calls[-1] == 12  # counts up to every key
 
 
+def test_keys_solved_on_worker_processes_equal_those_solved_here(api, heads):
+    source, targets = heads
+    plan = api.plan_all_shape_keys(source, targets)
+    one = plan.solve(workers=1)
+    calls = []
+    two = plan.solve(
+        workers=2, processes=True, progress=lambda done, total, what: calls.append(done)
+    )
+    assert [(p.target.name, p.name) for p in one] == [(p.target.name, p.name) for p in two]
+    for a, b in zip(one, two, strict=True):
+        assert np.array_equal(a.local_positions, b.local_positions)
+        assert a.info.iterations == b.info.iterations
+    assert calls == sorted(calls) and calls[-1] == 12
+
+
+def test_a_worker_process_that_dies_fails_the_transfer_with_the_projects_error(api, heads):
+    """A worker killed (out of memory, by hand) is a failed solve in the project's own terms."""
+    import sys
+
+    source, targets = heads
+    api.start_solve_processes(2)
+    started = sys.modules[api.__package__ + ".blender_data.parallel_solves"]._started
+    assert started  # the solve below takes these
+    for process in started:
+        process._process.kill()
+    plan = api.plan_all_shape_keys(source, targets)
+    with pytest.raises(api.NotConvergedError, match="solve process ended"):
+        plan.solve(workers=2, processes=True)
+    assert not started
+
+
 def test_a_single_key_onto_several_targets_at_once(api, heads, scenes):
     source, targets = heads
     pending = api.plan_shape_key(source, "Smile", targets).solve(workers=2)

@@ -334,11 +334,12 @@ def test_every_task_at_once_in_processes_writes_what_one_at_a_time_writes(job_fo
     assert written["2"]["sidekick"][("Sidekick", "Puff")]  # the task after "hero" ran
 
 
-def test_keys_solved_on_two_threads_equal_those_solved_on_one(job_folder, bpy_module):
+def test_keys_solved_on_two_workers_equal_those_solved_on_one(job_folder, bpy_module):
+    """--workers 2: this process and a worker process solve the keys, bitwise as one does."""
     scene = job_folder / "heads.blend"
     outputs = {}
     for workers in ("1", "2"):
-        out = job_folder / "out" / f"threads{workers}.blend"
+        out = job_folder / "out" / f"workers{workers}.blend"
         arguments = ("--source", "Base", "--target", "Hero", "Villain", "Sidekick")
         succeeded(run_batch(scene, *arguments, "--all-keys", "--workers", workers, "--output", out))
         outputs[workers] = key_positions(bpy_module, out)
