@@ -155,8 +155,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=_worker_count,
         metavar="K",
         help="solves at once: the keys of every target by K workers (this process and K - 1 "
-        "solve processes); with --job --task all, up to K tasks at once, each in a process of "
-        "its own (default: every core; never more than the cores, nor than the memory holds)",
+        "solve processes); with --job --task all, up to K tasks at once, in K task processes "
+        "(default: every core; never more than the cores, nor than the memory holds)",
     )
     out = parser.add_argument_group("output")
     out.add_argument(
@@ -187,6 +187,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="with --job: the task to run, by name or 0-based index, or 'all' (in the order "
         "their 'after' lists allow)",
     )
+    # How a job's --task all runs its tasks in task processes: each reads task names on its
+    # standard input and runs them one after another (not for people: no help).
+    jobs.add_argument("--task-server", action="store_true", help=argparse.SUPPRESS)
     jobs.add_argument(
         "--skip-done",
         action="store_true",
@@ -208,7 +211,7 @@ def script_arguments(argv: list[str], inside_blender: bool) -> list[str]:
     return argv[1:]
 
 
-JOB_OPTIONS = ("job", "task", "skip_done", "summary", "quiet", "report", "workers")
+JOB_OPTIONS = ("job", "task", "task_server", "skip_done", "summary", "quiet", "report", "workers")
 
 
 def parse_arguments(arguments: list[str]) -> argparse.Namespace:
@@ -225,6 +228,8 @@ def parse_arguments(arguments: list[str]) -> argparse.Namespace:
                 EXIT_USAGE,
                 f"--job takes its tasks' options from the job file, not {', '.join(given)}",
             )
+        if args.task_server:
+            return args
         if (args.task is None) == (not args.summary):
             raise BatchError(EXIT_USAGE, "--job needs --task N (or --task all) or --summary")
         if args.summary and args.task is not None:
@@ -235,7 +240,7 @@ def parse_arguments(arguments: list[str]) -> argparse.Namespace:
                 "--report goes with --summary: a task's report is named in the job file",
             )
         return args
-    for name in ("task", "skip_done", "summary"):
+    for name in ("task", "task_server", "skip_done", "summary"):
         if getattr(args, name):
             raise BatchError(EXIT_USAGE, f"--{name.replace('_', '-')} goes with --job")
     return check_run_request(args)

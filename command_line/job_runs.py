@@ -5,10 +5,13 @@ own, ``after`` waited for; and the tasks' reports merged (``--summary``)."""
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import queue
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -47,6 +50,8 @@ def run_job(bpy, api, args: argparse.Namespace, job: job_files.Job) -> int:
     """``--job FILE --task N|all`` or ``--summary``, on the job :func:`read_job` read."""
     if args.summary:
         return job_summary(api, job, args)
+    if args.task_server:
+        return serve_tasks(bpy, api, args, job)
     tasks = job.in_order() if args.task == "all" else [job.task(args.task)]
     processes = task_processes(api, args.workers, len(tasks)) if args.task == "all" else 1
     if processes > 1:
@@ -118,16 +123,20 @@ def task_processes(api, workers: int | None, tasks: int) -> int:
 
 
 def run_tasks_in_processes(bpy, job, tasks, args: argparse.Namespace, processes, threads) -> int:
-    """``--task all`` on ``processes`` processes: a task starts once every task it comes after
-    has finished well, each in a Blender (or bpy module) process of its own with ``threads``
-    solve workers. A signal stops them all: each leaves its outputs as it found them."""
+    """``--task all`` on ``processes`` task processes: a task starts once every task it comes
+    after has finished well, in a Blender (or bpy module) process with ``threads`` solve
+    workers. A task process runs one task after another (:func:`serve_tasks`): Blender and the
+    extension start once per process, not once per task. A signal stops them all: each leaves
+    its outputs as it found them."""
     codes: dict[str, int] = {}
     waiting = list(tasks)  # in an order their "after" lists allow
-    running: dict[str, subprocess.Popen] = {}
+    servers: list[TaskServer] = []
+    running: dict[str, TaskServer] = {}
     try:
         while waiting or running:
             for task in list(waiting):
-                if len(running) >= processes:
+                idle = [s for s in servers if s.task is None and s.alive]
+                if not idle and len(servers) >= processes:
                     break
                 if any(name in running or name in (t.name for t in waiting) for name in task.after):
                     continue  # what it needs is not finished yet
@@ -136,21 +145,127 @@ def run_tasks_in_processes(bpy, job, tasks, args: argparse.Namespace, processes,
                 if reason is not None:
                     codes[task.name] = reason
                     continue
+                if not idle:
+                    servers.append(TaskServer(task_command(bpy, job, args, threads)))
+                    idle = servers[-1:]
                 if not args.quiet:
-                    print(f"Task '{task.name}' (in a process of its own)", flush=True)
-                running[task.name] = subprocess.Popen(task_command(bpy, job, task, args, threads))
+                    print(f"Task '{task.name}' (in task process {servers.index(idle[0]) + 1})")
+                    sys.stdout.flush()
+                idle[0].give(task.name)
+                running[task.name] = idle[0]
             time.sleep(0.05)
-            for name, process in list(running.items()):
-                if process.poll() is not None:
-                    codes[name] = process_exit_code(name, process.returncode)
+            for name, server in list(running.items()):
+                code = server.finished()
+                if code is not None:
+                    codes[name] = code
                     del running[name]
+            for server in [s for s in servers if s.task is None and not s.alive]:
+                server.close()
+                servers.remove(server)
     except Interrupted:
-        for process in running.values():
-            process.send_signal(signal.SIGTERM)
-        for name, process in running.items():
-            codes[name] = process.wait()
+        for server in servers:
+            server.stop(signal.SIGTERM)
+        for name, server in running.items():
+            codes[name] = server.wait_for_task()
         raise
+    finally:
+        for server in servers:
+            server.close()
     return next((codes[t.name] for t in tasks if codes.get(t.name, EXIT_OK) != EXIT_OK), EXIT_OK)
+
+
+# The line a task process writes on its standard output after each task, with the task's name
+# and exit code (JSON); every other line is the task's own and is passed on.
+TASK_DONE = "\x1estretch-transfer task done "
+
+
+def serve_tasks(bpy, api, args: argparse.Namespace, job: job_files.Job) -> int:
+    """``--task-server``: run the tasks named on standard input (one JSON string a line), one
+    after another, each answered by a :data:`TASK_DONE` line; leave at the end of the input,
+    or after a task a signal stopped (with its code)."""
+    for line in sys.stdin:
+        name = json.loads(line)
+        try:
+            task = job.task(name)
+            task_args = task_request(task, args.quiet, args.workers)
+        except (job_files.JobError, BatchError) as error:
+            print(f"{PROGRAM}: error: task '{name}': {error}", file=sys.stderr, flush=True)
+            code = getattr(error, "code", EXIT_USAGE)
+        else:
+            code = run_once(bpy, api, task_args, inside_blender=False, task=task)
+        sys.stdout.write(TASK_DONE + json.dumps({"task": name, "exit": code}) + "\n")
+        sys.stdout.flush()
+        if code >= EXIT_INTERRUPTED:
+            return code
+    return EXIT_OK
+
+
+class TaskServer:
+    """A task process (:func:`serve_tasks`) and the task it runs now (None when idle).
+
+    Its standard output is read on a thread: the tasks' lines are passed on to this process's
+    own, the :data:`TASK_DONE` lines say a task finished.
+    """
+
+    def __init__(self, command: list[str]) -> None:
+        self.process = subprocess.Popen(
+            command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1
+        )
+        self.task: str | None = None
+        self._done: queue.Queue[int] = queue.Queue()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    @property
+    def alive(self) -> bool:
+        return self.process.poll() is None
+
+    def give(self, name: str) -> None:
+        self.task = name
+        try:
+            self.process.stdin.write(json.dumps(name) + "\n")
+            self.process.stdin.flush()
+        except OSError:
+            pass  # it has ended: finished() says how
+
+    def finished(self) -> int | None:
+        """The exit code of the task it runs once that has finished, else None; a process
+        that ended during a task (a crash, a SIGKILL) has that task end with it."""
+        try:
+            code = self._done.get_nowait()
+        except queue.Empty:
+            if self.alive or self._reader.is_alive():
+                return None
+            code = process_exit_code(self.task, self.process.returncode)
+        self.task = None
+        return code
+
+    def wait_for_task(self) -> int:
+        """The running task's exit code, waiting for it (after :meth:`stop`)."""
+        self._reader.join()
+        code = self.finished()
+        return code if code is not None else process_exit_code(self.task, self.process.wait())
+
+    def stop(self, number: int) -> None:
+        if self.alive:
+            self.process.send_signal(number)
+
+    def close(self) -> None:
+        """Let it leave at the end of its input, and wait."""
+        try:
+            self.process.stdin.close()
+        except OSError:
+            pass
+        self.process.wait()
+        self._reader.join()
+
+    def _read(self) -> None:
+        for line in self.process.stdout:
+            if line.startswith(TASK_DONE):
+                self._done.put(int(json.loads(line[len(TASK_DONE) :])["exit"]))
+            else:
+                sys.stdout.write(line)
+                sys.stdout.flush()
 
 
 def process_exit_code(name: str, returncode: int) -> int:
@@ -172,9 +287,10 @@ def process_exit_code(name: str, returncode: int) -> int:
     return EXIT_INTERRUPTED + number
 
 
-def task_command(bpy, job, task, args: argparse.Namespace, threads: int) -> list[str]:
-    """The command line that runs one task of ``job`` in a new process, as this one runs."""
-    own = ["--job", str(job.path), f"--task={task.name}", f"--workers={threads}"]
+def task_command(bpy, job, args: argparse.Namespace, threads: int) -> list[str]:
+    """The command line of a new task process for ``job`` (:func:`serve_tasks`), as this
+    process runs."""
+    own = ["--job", str(job.path), "--task-server", f"--workers={threads}"]
     own += ["--quiet"] if args.quiet else []
     blender = getattr(bpy.app, "binary_path", "")
     if blender:  # Blender itself: a background Blender with this script

@@ -192,6 +192,8 @@ def batch_options(api, batch) -> str:
         out += [f"**{group.title[:1].upper() + group.title[1:]}**", ""]
         out += ["| option | default | meaning |", "| --- | --- | --- |"]
         for action in group._group_actions:
+            if action.help == argparse.SUPPRESS:  # not for people (a task process's own)
+                continue
             meaning = re.sub(r" \(default [^:)]*\)$", "", action.help)  # the table has a column
             out.append(f"| {_option(action)} | {_default(action)} | {meaning} |")
         out.append("")

@@ -201,6 +201,9 @@ class DeformationGradientSolver:
         Solve with conjugate gradients preconditioned by a multigrid V-cycle over these
         (restricted) prolongations instead of factorising: cheaper for one or two solves on
         large meshes, slower per solve.
+    laplacian : sparse matrix, optional
+        ``operator.laplacian()``, when the caller has it already (a target's every set of
+        fixed vertices slices the same one).
     """
 
     def __init__(
@@ -208,9 +211,10 @@ class DeformationGradientSolver:
         operator: GradientOperator,
         fixed: np.ndarray,
         multigrid: list | None = None,
+        laplacian: sp.spmatrix | None = None,
     ) -> None:
         self.operator = operator
-        lap = operator.laplacian().tocsr()
+        lap = (operator.laplacian() if laplacian is None else laplacian).tocsr()
         self.fixed = np.asarray(fixed, dtype=bool)
         self.free = np.flatnonzero(~self.fixed)
         self.held = np.flatnonzero(self.fixed)

@@ -83,7 +83,9 @@ def build_fixed_set(setup: TargetSetup, held: np.ndarray, key: bytes = b"") -> F
     grids = None
     if use_multigrid(setup, int(free.sum())):
         grids = restricted_prolongations(setup.hierarchy, free)
-    gradient_solver = DeformationGradientSolver(setup.gradient, held, multigrid=grids)
+    gradient_solver = DeformationGradientSolver(
+        setup.gradient, held, multigrid=grids, laplacian=setup.laplacian_dg
+    )
     held_parts = np.zeros(setup.n_parts, dtype=bool)
     held_parts[setup.part[held & setup.mesh.vertex_used]] = True
     return FixedSet(free, gradient_solver, ~held_parts, grids, key)

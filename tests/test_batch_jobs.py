@@ -325,7 +325,8 @@ def test_every_task_at_once_in_processes_writes_what_one_at_a_time_writes(job_fo
         tasks[2]["scene"] = f"out/w{workers}-hero.blend"
         job = write_job(job_folder, tasks, f"workers{workers}.json")
         result = succeeded(run_batch("--job", job, "--task", "all", "--workers", workers))
-        assert ("in a process of its own" in result.stdout) == (workers == "2")
+        assert ("in task process" in result.stdout) == (workers == "2")
+        assert "in task process 3" not in result.stdout  # two processes ran the three tasks
         written[workers] = {
             name: key_positions(bpy_module, job_folder / "out" / f"w{workers}-{name}.blend")
             for name in ("hero", "villain", "sidekick")
