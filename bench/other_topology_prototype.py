@@ -16,6 +16,13 @@ MakeHuman proxy of its own topology):
 3. each target vertex is bound to its closest point on S' (barycentric, plus an offset along the
    triangle's frame) and read back on the transferred S'.
 
+A second route uses the same binding the other way: each target vertex's source triangle and
+barycentric weights, read on S and on Sd, make a source of the target's own topology (S_T,
+Sd_T), and the same-topology transfer runs from it onto T itself, on the target's own springs
+and frames. It is also run with the data's stored binding (MakeHuman's own, made by hand for
+each proxy) instead of the registration's: not something a method gets, only the ceiling of
+that route when the correspondence is right.
+
 Printed and written (``bench/results/other_topology_prototype.md``): rel per case, poses after
 a rigid fit and expressions raw, for this route, for the closest-point offset copy (the README's
 reference figures), and for the same binding read on the source itself, without registration
@@ -150,11 +157,27 @@ class Binding:
         self.host_frames = frames(host, faces[self.face])
         self.offset = target - point
 
+    def on_source(self, source: np.ndarray, deformed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The target's vertices as points of the source surface, at rest and deformed: a
+        source of the target's own topology."""
+        tri = self.faces[self.face]
+        return tuple(
+            np.einsum("ij,ijk->ik", self.weights, shape[tri]) for shape in (source, deformed)
+        )
+
     def read(self, host_deformed: np.ndarray) -> np.ndarray:
         tri = self.faces[self.face]
         base = np.einsum("ij,ijk->ik", self.weights, host_deformed[tri])
         gradient = frames(host_deformed, tri) @ np.linalg.inv(self.host_frames)
         return base + np.einsum("ijk,ik->ij", polar_rotation(gradient), self.offset)
+
+
+class StoredBinding(Binding):
+    """The data's own binding of each target vertex to three source vertices (for the ceiling
+    of the route that transfers on the target's own mesh: a method never gets it)."""
+
+    def __init__(self, vertices: np.ndarray, weights: np.ndarray) -> None:
+        self.faces, self.face, self.weights = vertices, np.arange(len(vertices)), weights
 
 
 def register(
@@ -191,11 +214,14 @@ def main() -> None:
     source = data["S"].astype(np.float64)
     faces = data["base_faces_tri"]
     rows = []
+    kinds = []
     registered: dict[str, tuple] = {}
+    errors: dict[str, tuple[float, float]] = {}
     for c, name in enumerate(data["case_names"]):
         group = str(data["group_names"][data["case_group"][c]])
         d = int(data["case_deform"][c])
         expression = str(data["deform_kind"][d]) != "pose"
+        kinds.append(expression)
         target = data[f"{group}_T"].astype(np.float64)
         reference = data[f"{group}_GT"][d].astype(np.float64)
         deformed = data["Sd"][d].astype(np.float64)
@@ -204,6 +230,13 @@ def main() -> None:
             host = register(source, faces, target, data[f"{group}_faces_tri"])
             binding = Binding(target, host, faces)
             registered[group] = (host, binding, time.perf_counter() - started)
+            # How far each target vertex's point on the source is from where the data's own
+            # binding puts it (both read on S): the correspondence's error.
+            stored = StoredBinding(data[f"{group}_ref_vIdxs"], data[f"{group}_weights"])
+            apart = np.linalg.norm(
+                binding.on_source(source, source)[0] - stored.on_source(source, source)[0], axis=1
+            )
+            errors[group] = (float(np.median(apart)), float(np.percentile(apart, 90)))
         host, binding, setup_seconds = registered[group]
         started = time.perf_counter()
         host_deformed = transfer(source, deformed, host, faces)
@@ -212,29 +245,47 @@ def main() -> None:
         _, nearest = cKDTree(source).query(target)
         offset_copy = target + (deformed - source)[nearest]
         unregistered = Binding(target, source, faces).read(deformed)
+        target_faces = data[f"{group}_faces_tri"]
+        on_target = transfer(*binding.on_source(source, deformed), target, target_faces)
+        stored = StoredBinding(data[f"{group}_ref_vIdxs"], data[f"{group}_weights"])
+        on_target_stored = transfer(*stored.on_source(source, deformed), target, target_faces)
         row = (
             str(name),
             rel(ours, reference, target, expression),
+            rel(on_target, reference, target, expression),
+            rel(on_target_stored, reference, target, expression),
             rel(offset_copy, reference, target, expression),
             rel(unregistered, reference, target, expression),
             setup_seconds,
             seconds,
         )
         rows.append(row)
-        figures = f"ours {row[1]:.3f} offset copy {row[2]:.3f} bind unregistered {row[3]:.3f}"
-        print(f"{row[0]:58s} {figures}  {row[4]:.1f} s + {row[5]:.1f} s", flush=True)
+        figures = " ".join(f"{v:.3f}" for v in row[1:6])
+        print(f"{row[0]:58s} {figures}  {row[6]:.1f} s + {row[7]:.1f} s", flush=True)
     lines = [
         "Targets of another topology, a first route (`bench/other_topology_prototype.py`): the "
         "source registered onto the target, the same-topology transfer onto it, each target "
         "vertex bound to it. rel: poses after a rigid fit, expressions raw.",
         "",
-        "| case | register + transfer + bind | closest-vertex offset copy | bind to the "
-        "unregistered source | registration and binding, s | transfer and read, s |",
-        "|---|---|---|---|---|---|",
+        "| case | register + transfer + bind | register, then transfer on the target's own "
+        "mesh | the same with the data's stored binding (the route's ceiling) | closest-vertex "
+        "offset copy | bind to the unregistered source | registration and binding, s | "
+        "transfer and read, s |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     lines += [
-        f"| {r[0]} | {r[1]:.3f} | {r[2]:.3f} | {r[3]:.3f} | {r[4]:.1f} | {r[5]:.1f} |" for r in rows
+        "| "
+        + " | ".join([r[0], *(f"{v:.3f}" for v in r[1:6]), f"{r[6]:.1f}", f"{r[7]:.1f}"])
+        + " |"
+        for r in rows
     ]
+    for label, column in (("poses", False), ("expressions", True)):
+        chosen = [r for r, e in zip(rows, kinds, strict=True) if e == column]
+        means = " / ".join(f"{np.mean([r[k] for r in chosen]):.3f}" for k in range(1, 6))
+        lines.append(f"\nMeans, {label} (columns in order): {means}")
+    lines.append("\nCorrespondence error (dm; a target vertex's point on the source against the")
+    lines.append("stored binding's, both on S), median / 90th percentile:")
+    lines += [f"- {group}: {a:.3f} / {b:.3f}" for group, (a, b) in errors.items()]
     Path(args.out).write_text("\n".join(lines) + "\n")
 
 
