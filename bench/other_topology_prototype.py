@@ -7,8 +7,8 @@ Not product code: a prototype of one route, measured against the baselines the d
 gives, to choose the design by numbers. For each case (S, Sd on the base mesh; T, GT on a
 MakeHuman proxy of its own topology):
 
-1. the source is registered onto the target: a similarity fit (centroids, RMS radius), then a
-   non-rigid fit that keeps the source's own Laplacian detail while its vertices are pulled to
+1. the source is registered onto the target: centroids and a scale per axis, then a non-rigid
+   fit that keeps the source's own Laplacian detail while its vertices are pulled to
    their closest points on the target, stiffness decreasing (Sumner and Popovic 2004's
    correspondence phase in its simplest form, no markers);
 2. the same-topology transfer (``solver.transfer``, the default stretch method) from S, Sd onto
@@ -181,21 +181,37 @@ class StoredBinding(Binding):
 
 
 def register(
-    source: np.ndarray, faces: np.ndarray, target: np.ndarray, target_faces: np.ndarray
+    source: np.ndarray,
+    faces: np.ndarray,
+    target: np.ndarray,
+    target_faces: np.ndarray,
+    two_way: bool = False,
 ) -> np.ndarray:
-    """The source's vertices moved onto the target's surface, keeping the source's detail."""
-    scale = np.sqrt(np.mean(np.sum((target - target.mean(0)) ** 2, 1))) / np.sqrt(
-        np.mean(np.sum((source - source.mean(0)) ** 2, 1))
-    )
-    moved = (source - source.mean(0)) * scale + target.mean(0)
-    laplacian = uniform_laplacian(len(source), faces)
+    """The source's vertices moved onto the target's surface, keeping the source's detail.
+
+    First each axis is scaled by the ratio of the two meshes' spreads along it (a taller,
+    broader body is not a uniformly larger one: a uniform scale put the male proxy's face and
+    hips off by 0.08 and 0.3-0.5 dm). With ``two_way`` each target vertex also pulls its closest
+    point of the source, which draws the source's ends out to the target's.
+    """
+    moved = (source - source.mean(0)) * (target.std(0) / source.std(0)) + target.mean(0)
+    n = len(source)
+    laplacian = uniform_laplacian(n, faces)
     lap2 = (laplacian.T @ laplacian).tocsc()
     detail = lap2 @ moved
+    back = n / len(target)  # the two pulls weigh alike over the whole surface
     for stiffness in STIFFNESS:
-        system = splu((stiffness * lap2 + sp.identity(len(source))).tocsc())
+        system = splu((stiffness * lap2 + sp.identity(n)).tocsc())
         for _ in range(ITERATIONS_PER_STIFFNESS):
             pull, _, _ = closest_points_on_triangles(moved, target, target_faces)
-            moved = system.solve(stiffness * detail + pull)
+            if not two_way:
+                moved = system.solve(stiffness * detail + pull)
+                continue
+            _, face, weights = closest_points_on_triangles(target, moved, faces)
+            rows = np.repeat(np.arange(len(target)), 3)
+            bind = sp.csr_matrix((weights.ravel(), (rows, faces[face].ravel())), (len(target), n))
+            matrix = (stiffness * lap2 + sp.identity(n) + back * (bind.T @ bind)).tocsc()
+            moved = splu(matrix).solve(stiffness * detail + pull + back * (bind.T @ target))
     return moved
 
 
@@ -209,6 +225,7 @@ def rel(result, reference, rest, expression: bool) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--out", default=str(RESULTS))
+    parser.add_argument("--two-way", action="store_true", help="the two-way pull (about 2x time)")
     args = parser.parse_args()
     data = np.load(DATA / "makehuman_difftopo_dev.npz")
     source = data["S"].astype(np.float64)
@@ -227,7 +244,7 @@ def main() -> None:
         deformed = data["Sd"][d].astype(np.float64)
         if group not in registered:
             started = time.perf_counter()
-            host = register(source, faces, target, data[f"{group}_faces_tri"])
+            host = register(source, faces, target, data[f"{group}_faces_tri"], args.two_way)
             binding = Binding(target, host, faces)
             registered[group] = (host, binding, time.perf_counter() - started)
             # How far each target vertex's point on the source is from where the data's own
