@@ -43,92 +43,16 @@ from scipy.spatial import cKDTree
 
 from solver import transfer
 from solver.rigid_alignment import fit_rigid
+from solver.surface_correspondence import (
+    FITS_PER_STIFFNESS,
+    STIFFNESS,
+    closest_points,
+    fit_onto,
+    uniform_laplacian,
+)
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "makehuman"
 RESULTS = Path(__file__).resolve().parent / "results" / "other_topology_prototype.md"
-# Stiffness of the source's detail against the pull to the target, from stiff to loose.
-STIFFNESS = (10.0, 3.0, 1.0, 0.3, 0.1, 0.03)
-ITERATIONS_PER_STIFFNESS = 3
-
-
-def uniform_laplacian(n: int, faces: np.ndarray) -> sp.csr_matrix:
-    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    edges = np.unique(np.sort(edges, axis=1), axis=0)
-    a = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
-    a = (a + a.T).tocsr()
-    degree = np.asarray(a.sum(axis=1)).ravel()
-    return (sp.diags(degree) - a).tocsr()
-
-
-def closest_points_on_triangles(
-    points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, candidates: int = 8
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """For each point: the closest point on the mesh, its triangle and barycentric weights
-    (searched among the triangles around its ``candidates`` nearest vertices)."""
-    n = len(vertices)
-    corner_face = np.repeat(np.arange(len(faces)), 3)
-    vertex_faces = sp.csr_matrix(
-        (np.ones(len(corner_face)), (faces.ravel(), corner_face)), shape=(n, len(faces))
-    )
-    _, near = cKDTree(vertices).query(points, k=candidates)
-    best_d = np.full(len(points), np.inf)
-    best_p = np.zeros_like(points)
-    best_f = np.zeros(len(points), dtype=np.int64)
-    best_b = np.zeros((len(points), 3))
-    for k in range(candidates):
-        rows = vertex_faces[near[:, k]]
-        counts = np.diff(rows.indptr)
-        point_index = np.repeat(np.arange(len(points)), counts)
-        face_index = rows.indices
-        p, b = _closest_on_triangles(points[point_index], vertices[faces[face_index]])
-        d = np.sum((p - points[point_index]) ** 2, axis=1)
-        order = np.lexsort((d, point_index))
-        first = np.unique(point_index[order], return_index=True)[1]
-        chosen = order[first]
-        owners = point_index[chosen]
-        better = d[chosen] < best_d[owners]
-        owners, chosen = owners[better], chosen[better]
-        best_d[owners], best_p[owners] = d[chosen], p[chosen]
-        best_f[owners], best_b[owners] = face_index[chosen], b[chosen]
-    return best_p, best_f, best_b
-
-
-def _closest_on_triangles(p: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Closest points on triangles (Ericson's regions), with barycentric weights."""
-    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-    ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = np.einsum("ij,ij->i", ab, ap), np.einsum("ij,ij->i", ac, ap)
-    bp = p - b
-    d3, d4 = np.einsum("ij,ij->i", ab, bp), np.einsum("ij,ij->i", ac, bp)
-    cp = p - c
-    d5, d6 = np.einsum("ij,ij->i", ab, cp), np.einsum("ij,ij->i", ac, cp)
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    w = np.zeros((len(p), 3))
-    denom = va + vb + vc
-    safe = np.where(np.abs(denom) > 1e-30, denom, 1.0)
-    v, u = vb / safe, vc / safe
-    w[:] = np.stack([1 - v - u, v, u], axis=1)
-    corners = [
-        ((d1 <= 0) & (d2 <= 0), (1.0, 0.0, 0.0)),
-        ((d3 >= 0) & (d4 <= d3), (0.0, 1.0, 0.0)),
-        ((d6 >= 0) & (d5 <= d6), (0.0, 0.0, 1.0)),
-    ]
-    edge_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
-    t = np.where(edge_ab, d1 / np.where(d1 - d3 != 0, d1 - d3, 1.0), 0.0)
-    w[edge_ab] = np.stack([1 - t, t, 0 * t], axis=1)[edge_ab]
-    edge_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
-    t = np.where(edge_ac, d2 / np.where(d2 - d6 != 0, d2 - d6, 1.0), 0.0)
-    w[edge_ac] = np.stack([1 - t, 0 * t, t], axis=1)[edge_ac]
-    edge_bc = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
-    den = (d4 - d3) + (d5 - d6)
-    t = np.where(edge_bc, (d4 - d3) / np.where(den != 0, den, 1.0), 0.0)
-    w[edge_bc] = np.stack([0 * t, 1 - t, t], axis=1)[edge_bc]
-    for mask, corner in corners:
-        w[mask] = corner
-    closest = np.einsum("ij,ijk->ik", w, tri)
-    return closest, w
 
 
 def frames(vertices: np.ndarray, tri: np.ndarray) -> np.ndarray:
@@ -153,7 +77,7 @@ class Binding:
 
     def __init__(self, target: np.ndarray, host: np.ndarray, faces: np.ndarray) -> None:
         self.faces = faces
-        point, self.face, self.weights = closest_points_on_triangles(target, host, faces)
+        point, self.face, self.weights = closest_points(target, host, faces)
         self.host_frames = frames(host, faces[self.face])
         self.offset = target - point
 
@@ -189,29 +113,21 @@ def register(
 ) -> np.ndarray:
     """The source's vertices moved onto the target's surface, keeping the source's detail.
 
-    First each axis is scaled by the ratio of the two meshes' spreads along it (a taller,
-    broader body is not a uniformly larger one: a uniform scale put the male proxy's face and
-    hips off by 0.08 and 0.3-0.5 dm). With ``two_way`` each target vertex also pulls its closest
-    point of the source, which draws the source's ends out to the target's.
+    With ``two_way``, the product's fit (:func:`solver.surface_correspondence.fit_onto`): each
+    target vertex also pulls its closest point of the source. Without, only the source's
+    vertices are pulled: the same scale per axis first, then the same stiffness schedule.
     """
+    if two_way:
+        return fit_onto(source, faces, target, target_faces)
     moved = (source - source.mean(0)) * (target.std(0) / source.std(0)) + target.mean(0)
-    n = len(source)
-    laplacian = uniform_laplacian(n, faces)
+    laplacian = uniform_laplacian(len(source), faces)
     lap2 = (laplacian.T @ laplacian).tocsc()
     detail = lap2 @ moved
-    back = n / len(target)  # the two pulls weigh alike over the whole surface
     for stiffness in STIFFNESS:
-        system = splu((stiffness * lap2 + sp.identity(n)).tocsc())
-        for _ in range(ITERATIONS_PER_STIFFNESS):
-            pull, _, _ = closest_points_on_triangles(moved, target, target_faces)
-            if not two_way:
-                moved = system.solve(stiffness * detail + pull)
-                continue
-            _, face, weights = closest_points_on_triangles(target, moved, faces)
-            rows = np.repeat(np.arange(len(target)), 3)
-            bind = sp.csr_matrix((weights.ravel(), (rows, faces[face].ravel())), (len(target), n))
-            matrix = (stiffness * lap2 + sp.identity(n) + back * (bind.T @ bind)).tocsc()
-            moved = splu(matrix).solve(stiffness * detail + pull + back * (bind.T @ target))
+        system = splu((stiffness * lap2 + sp.identity(len(source))).tocsc())
+        for _ in range(FITS_PER_STIFFNESS):
+            pull, _, _ = closest_points(moved, target, target_faces)
+            moved = system.solve(stiffness * detail + pull)
     return moved
 
 

@@ -45,9 +45,11 @@ from .input_checks import (
 from .inversion_repair import inverted_in, region_rows, repair_inversions
 from .local_frames import RotationField
 from .lru_cache import LRUCache
+from .mesh_topology import polygon_mesh
 from .prepared_shapes import PreparedShape, SourceShape
 from .rigid_alignment import is_mirror_image
 from .solve_stages import keep_stage_answer, minimize_stage
+from .surface_correspondence import Correspondence, find_correspondence
 from .target_setup import TargetSetup
 from .transfer_options import TransferOptions
 
@@ -128,15 +130,24 @@ class Transfer:
     ----------
     source_rest : (n, 3) float array
         Source reference mesh ``S``.
-    target_rest : (n, 3) float array
-        Target reference mesh ``T``, same vertex order and connectivity.
+    target_rest : (n, 3) or, with ``target_faces``, (k, 3) float array
+        Target reference mesh ``T``, same vertex order and connectivity (unless
+        ``target_faces`` says otherwise).
     faces : (m, 3) or (m, 4) int array, a sequence of polygons, or :class:`~solver.Polygons`
+        The source's faces (and the target's, without ``target_faces``).
+    target_faces : as ``faces``, optional
+        The target's own faces, when its topology is not the source's. Each target vertex is
+        then bound to a point of the source's surface (found from geometry, in this call:
+        ``self.correspondence``, :mod:`solver.surface_correspondence`), and every solve
+        transfers through those points onto the target's own springs and frames. Solves
+        still take the source's ``(n, 3)`` deformed shapes, and return the target's ``(k, 3)``.
+        Faces equal to the source's take the same-topology path.
 
     Raises
     ------
     ValueError
         On arrays of the wrong shape, NaN, infinite or overflowing coordinates, bad face
-        indices, or options of the wrong type or value.
+        indices, options of the wrong type or value, or a target the source does not cover.
     """
 
     # A subclass may measure the pair its own way (bench/coordinate_invariance.py swaps the
@@ -159,6 +170,7 @@ class Transfer:
         target_rest,
         faces,
         *,
+        target_faces=None,
         bending: bool = TransferOptions.bending,
         internal: bool = TransferOptions.internal,
         regularization: float = TransferOptions.regularization,
@@ -176,6 +188,25 @@ class Transfer:
     ) -> None:
         start = time.perf_counter()
         source_rest = check_positions("source_rest", source_rest)
+        self.n_source_vertices = len(source_rest)
+        # A target of its own topology is solved through a source of its topology: the
+        # target's vertices bound to the source's surface (solver/surface_correspondence.py).
+        self.correspondence: Correspondence | None = None
+        if target_faces is not None:
+            target_rest = check_positions("target_rest", target_rest)
+            source_triangles = polygon_mesh(faces, len(source_rest)).triangles
+            target_mesh = polygon_mesh(target_faces, len(target_rest))
+            same = len(target_rest) == len(source_rest) and np.array_equal(
+                target_mesh.triangles, source_triangles
+            )
+            if not same:
+                found = time.perf_counter()
+                self.correspondence = find_correspondence(
+                    source_rest, source_triangles, target_rest, target_mesh.triangles
+                )
+                self.correspondence.seconds = time.perf_counter() - found
+                source_rest = self.correspondence.binding.read(source_rest)
+                faces = target_faces
         target_rest = check_positions("target_rest", target_rest, len(source_rest))
         # A mirror image of the source (inside out under their shared faces) is solved as the
         # mirror image of the transfer onto its reflection, which faces the source's way.
@@ -222,6 +253,8 @@ class Transfer:
         other = object.__new__(type(self))
         other.setup = self.setup
         other.mirrored = self.mirrored
+        other.n_source_vertices = self.n_source_vertices
+        other.correspondence = self.correspondence
         other._start_caches()
         other.setup_seconds = 0.0
         return other
@@ -314,7 +347,9 @@ class Transfer:
         """
         t_start = time.perf_counter()
         setup = self.setup
-        deformed = check_positions("source_deformed", source_deformed, self.n_vertices)
+        deformed = check_positions("source_deformed", source_deformed, self.n_source_vertices)
+        if self.correspondence is not None:
+            deformed = self.correspondence.binding.read(deformed)
         ratio = check_ratio(ratio)
         if method not in METHODS:
             raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
@@ -551,15 +586,18 @@ def transfer(
     ratio: float = 1.0,
     pinned=None,
     method: str = "stretch",
+    *,
+    target_faces=None,
     **options,
 ) -> np.ndarray:
     """Deform ``target_rest`` as ``source_deformed`` deforms ``source_rest``.
 
-    One-shot form of :class:`Transfer`; ``options`` are its keyword arguments. Returns the
+    One-shot form of :class:`Transfer`; ``options`` are its keyword arguments, and
+    ``target_faces`` the target's own faces when its topology is not the source's. Returns the
     (n, 3) float64 target deformed positions.
     """
     return (
-        Transfer(source_rest, target_rest, faces, **options)
+        Transfer(source_rest, target_rest, faces, target_faces=target_faces, **options)
         .solve(source_deformed, ratio=ratio, pinned=pinned, method=method)
         .positions
     )

@@ -1,0 +1,242 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Where each vertex of a target of another topology lies on the source's surface.
+
+A target with its own vertices and faces gets the transfer through a source of its own
+topology: each target vertex is bound to a point of the source's surface (a triangle and
+barycentric weights), and those points, read on the source at rest and deformed, are a source
+and a deformed source with the target's connectivity. The same-topology transfer then runs on
+the target's own springs and frames. The binding comes from geometry alone:
+
+1. the source is moved onto the target: centroids, and a scale per axis (a taller, broader
+   body is not a uniformly larger one);
+2. a non-rigid fit keeps the source's own shape detail (its uniform Laplacian, squared) while
+   each source vertex is pulled to its closest point of the target and each target vertex
+   pulls its closest point of the source, with the detail's stiffness going from stiff to
+   loose (after Sumner and Popovic 2004's correspondence phase, without markers);
+3. each target vertex is bound to its closest point of the fitted source.
+
+bench/other_topology_prototype.py measures the choices. The binding is as good as the fit:
+where the fit slides one surface's features over the other's (a thin eyelid onto the skin
+above it), the transfer there carries the wrong part's motion. :class:`Correspondence` says how
+far the fit stayed from the target and how much of the target it folds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from .mesh_geometry import cross
+from .sparse_factorization import FactorizedSPD
+
+# The detail's stiffness against the pulls, from stiff to loose, and the fits at each.
+STIFFNESS = (10.0, 3.0, 1.0, 0.3, 0.1, 0.03)
+FITS_PER_STIFFNESS = 3
+# Triangles searched per point: those around this many nearest vertices.
+CANDIDATE_VERTICES = 8
+# The source does not cover the target when more than UNCOVERED_SHARE of the target's vertices
+# lie farther than FAR of the target's size from the fitted source (two parts where the source
+# has one), or more than OVERHANG_SHARE of the fitted source's vertices lie that far from the
+# target (a head stretched over a body). The proxies of a body meet neither (0.000 and 0.000);
+# two tubes under one gave 0.60 and 0.42, a head onto a body 0.002 and 0.055.
+FAR = 0.01
+UNCOVERED_SHARE = 0.05
+OVERHANG_SHARE = 0.02
+
+
+@dataclass
+class SurfaceBinding:
+    """Each target vertex as a point of the source's surface: ``corners`` (k, 3) source
+    vertices and ``weights`` (k, 3) barycentric weights."""
+
+    corners: np.ndarray
+    weights: np.ndarray
+
+    def read(self, source_positions: np.ndarray) -> np.ndarray:
+        """(k, 3) the bound points on a shape of the source (at rest, or deformed)."""
+        return np.einsum("kc,kcd->kd", self.weights, source_positions[self.corners])
+
+
+@dataclass
+class Correspondence:
+    """The binding of a target onto a source, and how well the fit found it.
+
+    ``distance`` is each target vertex's distance to the fitted source, as a share of the
+    target's size; ``folded_share`` the share of target triangles whose bound image on the
+    source has under a hundredth of their area (many target vertices on one spot: the
+    transfer there is flat) or faces the other way.
+    """
+
+    binding: SurfaceBinding
+    distance: np.ndarray
+    folded_share: float
+    seconds: float = 0.0
+
+
+def find_correspondence(
+    source: np.ndarray,
+    source_triangles: np.ndarray,
+    target: np.ndarray,
+    target_triangles: np.ndarray,
+) -> Correspondence:
+    """The correspondence of ``target``'s vertices onto ``source``'s surface (module docstring).
+
+    Raises
+    ------
+    ValueError
+        When the fitted source does not cover the target (:data:`UNCOVERED_SHARE`).
+    """
+    fitted = fit_onto(source, source_triangles, target, target_triangles)
+    points, triangle, weights = closest_points(target, fitted, source_triangles)
+    size = float(np.linalg.norm(np.ptp(target, axis=0))) or 1.0
+    distance = np.linalg.norm(points - target, axis=1) / size
+    on_target, _, _ = closest_points(fitted, target, target_triangles)
+    overhang = np.linalg.norm(on_target - fitted, axis=1) / size
+    uncovered, hanging = float(np.mean(distance > FAR)), float(np.mean(overhang > FAR))
+    if uncovered > UNCOVERED_SHARE or hanging > OVERHANG_SHARE:
+        what = (
+            f"{uncovered:.0%} of its vertices lie"
+            if uncovered > UNCOVERED_SHARE
+            else f"{hanging:.0%} of the source's vertices stay"
+        )
+        raise ValueError(
+            f"target_rest: {what} farther than {FAR:.0%} of its size from the other mesh once "
+            "the source is fitted onto it: the source does not cover the target (another "
+            "body part, or a mesh much larger or smaller than the source)"
+        )
+    binding = SurfaceBinding(source_triangles[triangle], weights)
+    folded = _folded_share(binding, source, target, target_triangles)
+    return Correspondence(binding, distance, folded)
+
+
+def fit_onto(
+    source: np.ndarray,
+    source_triangles: np.ndarray,
+    target: np.ndarray,
+    target_triangles: np.ndarray,
+) -> np.ndarray:
+    """The source's vertices moved onto the target's surface, keeping the source's detail
+    (steps 1 and 2 of the module docstring)."""
+    spread = np.maximum(source.std(axis=0), 1e-300)
+    moved = (source - source.mean(axis=0)) * (target.std(axis=0) / spread) + target.mean(axis=0)
+    n = len(source)
+    laplacian = uniform_laplacian(n, source_triangles)
+    detail_matrix = (laplacian.T @ laplacian).tocsc()
+    detail = detail_matrix @ moved
+    back = n / len(target)  # both pulls weigh alike over the whole surface
+    rows = np.repeat(np.arange(len(target)), 3)
+    identity = sp.identity(n, format="csc")
+    for stiffness in STIFFNESS:
+        for _ in range(FITS_PER_STIFFNESS):
+            pull, _, _ = closest_points(moved, target, target_triangles)
+            _, triangle, weights = closest_points(target, moved, source_triangles)
+            bind = sp.csr_matrix(
+                (weights.ravel(), (rows, source_triangles[triangle].ravel())), (len(target), n)
+            )
+            matrix = stiffness * detail_matrix + identity + back * (bind.T @ bind)
+            moved = FactorizedSPD(matrix.tocsc()).solve(
+                stiffness * detail + pull + back * (bind.T @ target)
+            )
+    return moved
+
+
+def uniform_laplacian(n: int, triangles: np.ndarray) -> sp.csr_matrix:
+    """The graph Laplacian of the triangles' edges (degree minus adjacency)."""
+    edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    edges = np.unique(np.sort(edges, axis=1), axis=0)
+    ones = np.ones(len(edges))
+    adjacency = sp.coo_matrix((ones, (edges[:, 0], edges[:, 1])), shape=(n, n))
+    adjacency = (adjacency + adjacency.T).tocsr()
+    return (sp.diags(np.asarray(adjacency.sum(axis=1)).ravel()) - adjacency).tocsr()
+
+
+def closest_points(
+    points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each point: the closest point of the triangle mesh, its triangle and barycentric
+    weights (among the triangles around its :data:`CANDIDATE_VERTICES` nearest vertices)."""
+    n = len(vertices)
+    corner_triangle = np.repeat(np.arange(len(triangles)), 3)
+    vertex_triangles = sp.csr_matrix(
+        (np.ones(len(corner_triangle)), (triangles.ravel(), corner_triangle)),
+        shape=(n, len(triangles)),
+    )
+    k = min(CANDIDATE_VERTICES, n)
+    _, near = cKDTree(vertices).query(points, k=k)
+    near = near.reshape(len(points), k)
+    best_d = np.full(len(points), np.inf)
+    best_p = np.zeros_like(points)
+    best_t = np.zeros(len(points), dtype=np.int64)
+    best_w = np.zeros((len(points), 3))
+    for column in range(k):
+        rows = vertex_triangles[near[:, column]]
+        owner = np.repeat(np.arange(len(points)), np.diff(rows.indptr))
+        tri = rows.indices
+        p, w = closest_on_triangles(points[owner], vertices[triangles[tri]])
+        d = np.einsum("ij,ij->i", p - points[owner], p - points[owner])
+        order = np.lexsort((d, owner))
+        chosen = order[np.unique(owner[order], return_index=True)[1]]
+        who = owner[chosen]
+        better = d[chosen] < best_d[who]
+        who, chosen = who[better], chosen[better]
+        best_d[who], best_p[who] = d[chosen], p[chosen]
+        best_t[who], best_w[who] = tri[chosen], w[chosen]
+    return best_p, best_t, best_w
+
+
+def closest_on_triangles(p: np.ndarray, corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closest points of (m, 3, 3) triangles to (m, 3) points, and their barycentric weights
+    (the Voronoi regions of the corners, edges and face; Ericson 2005, 5.1.5)."""
+    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
+    ab, ac = b - a, c - a
+
+    def dots(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return np.einsum("ij,ij->i", ab, q), np.einsum("ij,ij->i", ac, q)
+
+    d1, d2 = dots(p - a)
+    d3, d4 = dots(p - b)
+    d5, d6 = dots(p - c)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    denominator = va + vb + vc
+    safe = np.where(np.abs(denominator) > 1e-300, denominator, 1.0)
+    v, u = vb / safe, vc / safe
+    w = np.stack([1.0 - v - u, v, u], axis=1)
+
+    def on_edge(mask: np.ndarray, t: np.ndarray, first: int, second: int) -> None:
+        t = np.clip(t[mask], 0.0, 1.0)
+        w[mask] = 0.0
+        w[mask, first], w[mask, second] = 1.0 - t, t
+
+    def ratio(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return x / np.where(y != 0, y, 1.0)
+
+    on_edge((vc <= 0) & (d1 >= 0) & (d3 <= 0), ratio(d1, d1 - d3), 0, 1)
+    on_edge((vb <= 0) & (d2 >= 0) & (d6 <= 0), ratio(d2, d2 - d6), 0, 2)
+    on_edge((va <= 0) & (d4 >= d3) & (d5 >= d6), ratio(d4 - d3, (d4 - d3) + (d5 - d6)), 1, 2)
+    for mask, corner in (
+        ((d1 <= 0) & (d2 <= 0), 0),
+        ((d3 >= 0) & (d4 <= d3), 1),
+        ((d6 >= 0) & (d5 <= d6), 2),
+    ):
+        w[mask] = 0.0
+        w[mask, corner] = 1.0
+    return np.einsum("ic,icd->id", w, corners), w
+
+
+def _folded_share(
+    binding: SurfaceBinding, source: np.ndarray, target: np.ndarray, target_triangles: np.ndarray
+) -> float:
+    image = binding.read(source)
+
+    def normals(v: np.ndarray) -> np.ndarray:
+        t = target_triangles
+        return cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
+
+    own, bound = normals(target), normals(image)
+    own_area = np.linalg.norm(own, axis=1)
+    flat = np.linalg.norm(bound, axis=1) < 0.01 * own_area
+    turned = np.einsum("ij,ij->i", own, bound) < 0
+    return float(np.mean(flat | turned)) if len(target_triangles) else 0.0

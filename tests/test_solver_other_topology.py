@@ -1,0 +1,82 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""A target of its own topology: the transfer through a correspondence found from geometry."""
+
+import numpy as np
+import pytest
+from procedural_meshes import bend, tube
+
+from solver import Polygons, Transfer, transfer
+from solver.surface_correspondence import closest_on_triangles
+
+
+def relative_error(result, reference, rest) -> float:
+    return float(
+        np.sqrt(np.mean(np.sum((result - reference) ** 2, axis=1)))
+        / np.sqrt(np.mean(np.sum((reference - rest) ** 2, axis=1)))
+    )
+
+
+def thicker(z, angle):
+    """A target of another build: broader, and flattened across."""
+    return 0.6 + 0.05 * np.sin(z), 0.5 + 0.0 * angle
+
+
+def test_a_target_of_another_topology_bends_as_the_source_does():
+    source, faces = tube(40, 24)
+    target, target_faces = tube(31, 17, profile=thicker)  # other vertices and faces
+    deformed = bend(source, np.radians(70), 1.5, 2.5)
+    t = Transfer(source, target, faces, target_faces=target_faces)
+    result = t.solve(deformed).positions
+    assert result.shape == target.shape
+    reference = bend(target, np.radians(70), 1.5, 2.5)
+    assert relative_error(result, reference, target) < 0.05
+    # What the source does not move stays where the target has it.
+    still = target[:, 2] < 1.2
+    assert np.abs(result[still] - target[still]).max() < 1e-9
+    assert t.correspondence.folded_share < 0.01
+    assert np.median(t.correspondence.distance) < 0.01
+
+
+def test_faces_equal_to_the_sources_take_the_same_topology_path_bitwise():
+    source, faces = tube(20, 12)
+    target, _ = tube(20, 12, profile=thicker)
+    deformed = bend(source, np.radians(50), 1.5, 2.5)
+    alone = transfer(source, deformed, target, faces)
+    given = transfer(source, deformed, target, faces, target_faces=faces)
+    assert np.array_equal(alone, given)
+    assert Transfer(source, target, faces, target_faces=faces).correspondence is None
+
+
+def test_a_target_the_source_does_not_cover_is_refused():
+    source, faces = tube(20, 12)
+    one, one_faces = tube(20, 12, length=4.0)
+    # Two tubes side by side: the source can lie over one of them only.
+    other = one + [3.0, 0.0, 0.0]
+    target = np.vstack([one, other])
+    sizes = np.concatenate([one_faces.sizes, one_faces.sizes])
+    indices = np.concatenate([one_faces.indices, one_faces.indices + len(one)])
+    with pytest.raises(ValueError, match="does not cover the target"):
+        Transfer(source, target, faces, target_faces=Polygons(sizes, indices))
+
+
+def test_source_shapes_keep_the_sources_vertex_count():
+    source, faces = tube(20, 12)
+    target, target_faces = tube(15, 10)
+    t = Transfer(source, target, faces, target_faces=target_faces)
+    with pytest.raises(ValueError, match=rf"expected shape \({len(source)}, 3\)"):
+        t.solve(target)
+
+
+def test_the_closest_point_of_a_triangle_is_in_each_of_its_regions():
+    corners = np.array([[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]] * 5)
+    points = np.array([
+        [0.2, 0.2, 1.0],  # over the face
+        [-1.0, -1.0, 0.0],  # beyond corner a
+        [2.0, -0.5, 0.0],  # beyond corner b
+        [0.5, -1.0, 0.3],  # beyond edge ab
+        [1.0, 1.0, 0.0],  # beyond edge bc
+    ])  # fmt: skip
+    closest, weights = closest_on_triangles(points, corners)
+    want = np.array([[0.2, 0.2, 0], [0, 0, 0], [1, 0, 0], [0.5, 0, 0], [0.5, 0.5, 0]])
+    assert np.allclose(closest, want)
+    assert np.allclose(weights.sum(axis=1), 1.0) and (weights >= 0).all()
