@@ -158,33 +158,29 @@ def closest_points(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each point: the closest point of the triangle mesh, its triangle and barycentric
     weights (among the triangles around its :data:`CANDIDATE_VERTICES` nearest vertices)."""
-    n = len(vertices)
-    corner_triangle = np.repeat(np.arange(len(triangles)), 3)
+    n, m = len(vertices), len(triangles)
+    corner_triangle = np.repeat(np.arange(m), 3)
     vertex_triangles = sp.csr_matrix(
-        (np.ones(len(corner_triangle)), (triangles.ravel(), corner_triangle)),
-        shape=(n, len(triangles)),
+        (np.ones(len(corner_triangle)), (triangles.ravel(), corner_triangle)), shape=(n, m)
     )
     k = min(CANDIDATE_VERTICES, n)
     _, near = cKDTree(vertices).query(points, k=k)
-    near = near.reshape(len(points), k)
-    best_d = np.full(len(points), np.inf)
-    best_p = np.zeros_like(points)
-    best_t = np.zeros(len(points), dtype=np.int64)
-    best_w = np.zeros((len(points), 3))
-    for column in range(k):
-        rows = vertex_triangles[near[:, column]]
-        owner = np.repeat(np.arange(len(points)), np.diff(rows.indptr))
-        tri = rows.indices
-        p, w = closest_on_triangles(points[owner], vertices[triangles[tri]])
-        d = np.einsum("ij,ij->i", p - points[owner], p - points[owner])
-        order = np.lexsort((d, owner))
-        chosen = order[np.unique(owner[order], return_index=True)[1]]
-        who = owner[chosen]
-        better = d[chosen] < best_d[who]
-        who, chosen = who[better], chosen[better]
-        best_d[who], best_p[who] = d[chosen], p[chosen]
-        best_t[who], best_w[who] = tri[chosen], w[chosen]
-    return best_p, best_t, best_w
+    rows = vertex_triangles[near.reshape(len(points), k).ravel()]
+    owner = np.repeat(np.arange(len(points)), k)
+    owner = np.repeat(owner, np.diff(rows.indptr))
+    # Each (point, triangle) once, in the order of the points: neighbouring vertices share
+    # most of their triangles.
+    pair = np.unique(owner * np.int64(m) + rows.indices)
+    owner, tri = pair // m, pair % m
+    closest, weights = closest_on_triangles(points[owner], vertices[triangles[tri]])
+    gap = closest - points[owner]
+    d = np.einsum("ij,ij->i", gap, gap)
+    starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+    nearest = np.minimum.reduceat(d, starts)
+    is_min = d == np.repeat(nearest, np.diff(np.r_[starts, len(d)]))
+    first = np.flatnonzero(is_min)
+    chosen = first[np.unique(owner[first], return_index=True)[1]]
+    return closest[chosen], tri[chosen], weights[chosen]
 
 
 def closest_on_triangles(p: np.ndarray, corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
