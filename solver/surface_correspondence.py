@@ -36,7 +36,7 @@ from .sparse_factorization import FactorizedSPD
 STIFFNESS = (10.0, 3.0, 1.0, 0.3, 0.1, 0.03)
 FITS_PER_STIFFNESS = 3
 # Triangles searched per point: those around this many nearest vertices.
-CANDIDATE_VERTICES = 8
+CANDIDATE_VERTICES = 5
 # The source does not cover the target when more than UNCOVERED_SHARE of the target's vertices
 # lie farther than FAR of the target's size from the fitted source (two parts where the source
 # has one), or more than OVERHANG_SHARE of the fitted source's vertices lie that far from the
