@@ -432,26 +432,32 @@ def transfer_problem(
     source: bpy.types.Object | None,
     targets: Sequence[bpy.types.Object],
     deformed: Deformed = None,
+    other_topology: bool = False,
 ) -> str | None:
     """Why :func:`transfer_shape_key` from ``source`` (``deformed`` as it takes it) onto each
     of ``targets`` cannot run, in a sentence, or None: the cheap checks only (objects, meshes,
-    vertex counts, writable targets, the deformed key or object), quick enough for a button's
-    ``poll``. The transfer itself makes every check and raises."""
+    vertex counts unless ``other_topology``, writable targets, the deformed key or object),
+    quick enough for a button's ``poll``. The transfer itself makes every check and raises."""
     problem = mesh_checks.targets_problem(
-        source, targets, deformed if isinstance(deformed, bpy.types.Object) else None
+        source,
+        targets,
+        deformed if isinstance(deformed, bpy.types.Object) else None,
+        other_topology,
     )
     problem = problem or mesh_checks.deformed_problem(source, deformed)
     return None if problem is None else str(problem)
 
 
 def transfer_all_problem(
-    source: bpy.types.Object | None, targets: Sequence[bpy.types.Object]
+    source: bpy.types.Object | None,
+    targets: Sequence[bpy.types.Object],
+    other_topology: bool = False,
 ) -> str | None:
     """Why :func:`transfer_all_shape_keys` from ``source`` onto each of ``targets`` cannot
     run, or None (the cheap checks, as :func:`transfer_problem`)."""
-    problem = mesh_checks.targets_problem(source, targets) or mesh_checks.source_keys_problem(
-        source
-    )
+    problem = mesh_checks.targets_problem(
+        source, targets, None, other_topology
+    ) or mesh_checks.source_keys_problem(source)
     return None if problem is None else str(problem)
 
 

@@ -189,6 +189,18 @@ TRANSFER_OPTIONS: tuple[TransferOption, ...] = (
         "write results the solver stopped on before its tolerance (an error otherwise)",
         recorded=True,
     ),
+    TransferOption(
+        "other_topology",
+        "flag",
+        False,
+        "Other Topology (Experimental)",
+        "Accept a target with its own vertices and faces: its vertices are bound to the "
+        "source's surface from geometry. Poses carry well; in a face an expression can slide "
+        "onto the part next to it (docs/solver.md)",
+        "accept a target of its own topology, its vertices bound to the source's surface from "
+        "geometry (experimental: in a face an expression can slide; docs/solver.md)",
+        recorded=True,
+    ),
 )
 OPTIONS_BY_NAME = {option.name: option for option in TRANSFER_OPTIONS}
 assert all(option.kind in KINDS for option in TRANSFER_OPTIONS)

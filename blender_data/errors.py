@@ -29,7 +29,8 @@ class MissingInputError(StretchTransferError):
 
 class MismatchError(StretchTransferError):
     """Objects that cannot be paired: not a mesh, no faces, other vertex counts or connectivity
-    than the source, modifiers that add or remove vertices, a transform that cannot be undone."""
+    than the source (without ``other_topology``, or a target the source does not cover with
+    it), modifiers that add or remove vertices, a transform that cannot be undone."""
 
 
 class UnsafeTargetError(StretchTransferError):

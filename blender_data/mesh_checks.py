@@ -113,13 +113,22 @@ def transform_problem(ob: bpy.types.Object, role: str) -> Problem | None:
     return None
 
 
+# What a refused target of other topology is told it can do instead.
+OTHER_TOPOLOGY_HINT = " (turn on Other Topology to bind it to the source's surface)"
+
+
 def vertex_count_problem(
-    source: bpy.types.Object, other: bpy.types.Object, role: str
+    source: bpy.types.Object, other: bpy.types.Object, role: str, other_topology: bool = False
 ) -> Problem | None:
-    """Do ``source`` and ``other`` (in ``role``) have the same number of vertices? Cheap."""
+    """Do ``source`` and ``other`` (in ``role``) have the same number of vertices? Cheap.
+    With ``other_topology`` the answer is still given (the target has its own topology), but a
+    target is not refused for it by the callers."""
     n_source, n_other = len(source.data.vertices), len(other.data.vertices)
     if n_source != n_other:
-        return Problem(f"source and {role} have {n_source} and {n_other} vertices", MismatchError)
+        hint = OTHER_TOPOLOGY_HINT if role == "target" and not other_topology else ""
+        return Problem(
+            f"source and {role} have {n_source} and {n_other} vertices{hint}", MismatchError
+        )
     return None
 
 
@@ -129,6 +138,7 @@ def connectivity_problem(
     source: bpy.types.Object,
     other: bpy.types.Object,
     role: str,
+    other_topology: bool = False,
 ) -> Problem | None:
     """Do two meshes with equal vertex counts join their vertices the same way?
 
@@ -142,7 +152,8 @@ def connectivity_problem(
     return Problem(
         f"the {role} '{other.name}' has as many vertices as the source but other "
         f"connectivity ({len(source_polygons[0])} and {len(other_polygons[0])} faces, "
-        "joining other vertices)",
+        "joining other vertices)"
+        + (OTHER_TOPOLOGY_HINT if role == "target" and not other_topology else ""),
         MismatchError,
     )
 
@@ -162,9 +173,10 @@ def _edge_set(mesh: bpy.types.Mesh) -> np.ndarray:
 # -- why a button cannot run (cheap: for an operator's poll) ------------------------------------
 
 
-def targets_problem(source, targets, deformed=None) -> Problem | None:
+def targets_problem(source, targets, deformed=None, other_topology=False) -> Problem | None:
     """Why keys cannot go from ``source`` onto ``targets`` (``deformed``: a deformed object,
-    if one is used), with the cheap checks: objects, meshes, vertex counts, writable targets."""
+    if one is used), with the cheap checks: objects, meshes, vertex counts (unless targets of
+    other topology are taken), writable targets."""
     problem = object_problem(source, "source")
     if problem:
         return problem
@@ -174,7 +186,7 @@ def targets_problem(source, targets, deformed=None) -> Problem | None:
         problem = (
             object_problem(target, "target")
             or target_problem(source, target, deformed)
-            or vertex_count_problem(source, target, "target")
+            or (None if other_topology else vertex_count_problem(source, target, "target"))
         )
         if problem:
             return problem

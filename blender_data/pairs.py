@@ -50,6 +50,8 @@ class Pair:
     pins: np.ndarray | None
     target_name: str  # for messages from a solve running off the main thread
     target_state: bytes = b""  # mesh_arrays.shape_fingerprint of the target as it was read
+    # The target's own polygons when its topology is not the source's (other_topology).
+    target_polygons: tuple[np.ndarray, np.ndarray] | None = None
     _transfer: Transfer | None = field(default=None, repr=False)
     _setting_up: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
@@ -73,6 +75,7 @@ class Pair:
                     self.options,
                     pair_name=self.pair_name,
                     target_name=self.target_name,
+                    target_polygons=self.target_polygons,
                 )
             return self._transfer
 
@@ -125,30 +128,34 @@ def check_pair(
     target,
     options: TransferOptions,
     deformed: bpy.types.Object | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray] | None]:
     """Can ``target`` receive a transfer from ``source`` with ``options``? Raise if not.
 
     Every check a transfer makes before it reads the shapes: both are meshes with faces, the
     target one that may be written (not the source, nor sharing a mesh with it or with the
-    ``deformed`` object), with the same vertex count and connectivity, transforms that can be
-    undone, and the vertex groups the options name. Returns the source's polygon arrays (read
-    for the connectivity check, and what the solver setup needs).
+    ``deformed`` object), with the same vertex count and connectivity (unless the options take
+    a target of other topology), transforms that can be undone, and the vertex groups the
+    options name. Returns the source's polygon arrays (read for the connectivity check, and
+    what the solver setup needs), and the target's when its topology is another.
     """
     require_mesh(source, "source")
     require_mesh(target, "target")
     require(mesh_checks.target_problem(source, target, deformed))
-    require(mesh_checks.vertex_count_problem(source, target, "target"))
+    other = options.other_topology
+    count = mesh_checks.vertex_count_problem(source, target, "target", other_topology=other)
+    require(None if other else count)
     require(mesh_checks.transform_problem(source, "source"))
     require(mesh_checks.transform_problem(target, "target"))
     polygons = mesh_arrays.polygon_arrays(source.data)
-    require(
-        mesh_checks.connectivity_problem(
-            polygons, mesh_arrays.polygon_arrays(target.data), source, target, "target"
-        )
+    target_polygons = mesh_arrays.polygon_arrays(target.data)
+    connectivity = count or mesh_checks.connectivity_problem(
+        polygons, target_polygons, source, target, "target", other_topology=other
     )
+    if not other:
+        require(connectivity)
     check_group(target, options.pin_group, "pin group")
     check_group(target, options.mask_group, "mask group")
-    return polygons
+    return polygons, (target_polygons if other and connectivity else None)
 
 
 def check_deformed_object(source: bpy.types.Object, deformed) -> None:
@@ -169,7 +176,7 @@ def check_deformed_object(source: bpy.types.Object, deformed) -> None:
 def prepare_pair(source: bpy.types.Object, target, recipe: KeyRecipe) -> Pair:
     """Check that ``source`` and ``target`` match and read their rest shapes (the setup is
     made when first needed: :attr:`Pair.transfer`)."""
-    polygons = check_pair(source, target, recipe.options, recipe.deformed_object)
+    polygons, target_polygons = check_pair(source, target, recipe.options, recipe.deformed_object)
     pins = None
     pin_group = recipe.options.pin_group
     if pin_group:
@@ -190,6 +197,7 @@ def prepare_pair(source: bpy.types.Object, target, recipe: KeyRecipe) -> Pair:
         pins,
         target.name,
         state,
+        target_polygons,
     )
 
 

@@ -294,7 +294,7 @@ class ProcessSolves(_Solves):
                     pair.source_rest,
                     pair.target_rest,
                     Polygons(*pair.polygons),
-                    **solver_bridge.transfer_kwargs(pair.options),
+                    **solver_bridge.transfer_kwargs(pair.options, pair.target_polygons),
                 )
             return remotes[key]
 

@@ -26,7 +26,8 @@ import numpy as np
 from ..solver import Polygons, Transfer, TransferResult
 from ..solver.lru_cache import LRUCache
 from ..solver.solve_processes import WorkerError
-from .errors import BadOptionError, NotConvergedError
+from ..solver.surface_correspondence import UncoveredTargetError
+from .errors import BadOptionError, MismatchError, NotConvergedError
 from .options import QUALITY_PRESETS, TransferOptions
 
 # While the Ratio slider is dragged each move is solved to the fast preset's tolerance, without
@@ -41,15 +42,20 @@ CACHE_SIZE = 6
 CACHE_VERTICES = 300_000
 
 
-def transfer_kwargs(options: TransferOptions) -> dict:
+def transfer_kwargs(
+    options: TransferOptions, target_polygons: tuple[np.ndarray, np.ndarray] | None = None
+) -> dict:
     """The solver's keyword arguments for a ``Transfer`` made with ``options``: what shapes the
     springs and the factorisations, and nothing else, so that one setup serves every ratio,
-    method and quality of a pair."""
-    return {
+    method and quality of a pair; ``target_faces`` for a target of its own topology."""
+    kwargs = {
         "bending": options.bending,
         "internal": options.internal,
         "keep_static": options.keep_static,
     }
+    if target_polygons is not None:
+        kwargs["target_faces"] = Polygons(*target_polygons)
+    return kwargs
 
 
 def solve_kwargs(options: TransferOptions, preview: bool) -> dict:
@@ -84,14 +90,17 @@ def pair_transfer(
     options: TransferOptions,
     pair_name: str,
     target_name: str,
+    target_polygons: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> Transfer:
     """The cached ``Transfer`` for these rest shapes, connectivity and options (built if new).
 
     ``pair_name`` ("from 'Head' onto 'Head.001'") and ``target_name`` only name the pair in
-    error messages.
+    error messages; ``target_polygons`` are the target's own, when its topology is another.
     """
-    kwargs = transfer_kwargs(options)
-    digest = _digest(source_rest, target_rest, *polygons, repr(sorted(kwargs.items())))
+    kwargs = transfer_kwargs(options, target_polygons)
+    shaping = sorted((k, v) for k, v in kwargs.items() if k != "target_faces")
+    other = () if target_polygons is None else target_polygons
+    digest = _digest(source_rest, target_rest, *polygons, *other, repr(shaping))
     transfer = _cache.get(digest)
     if transfer is not None:
         statistics.hits += 1
@@ -99,6 +108,8 @@ def pair_transfer(
     statistics.misses += 1
     try:
         transfer = Transfer(source_rest, target_rest, Polygons(*polygons), **kwargs)
+    except UncoveredTargetError as error:
+        raise MismatchError(f"Cannot set up the transfer {pair_name}: {error}") from error
     except ValueError as error:
         raise BadOptionError(f"Cannot set up the transfer {pair_name}: {error}") from error
     except FloatingPointError as error:

@@ -23,7 +23,8 @@ EXIT_CODES = {
     EXIT_MISSING: "something named is missing: the .blend file cannot be read, or an object, "
     "shape key or vertex group is not in it",
     EXIT_MISMATCH: "objects that cannot be paired: not a mesh, no faces, other vertex counts (at "
-    "any frame) or connectivity than the source, or a target that must not be written",
+    "any frame) or connectivity than the source (without --other-topology, or a target the "
+    "source does not cover with it), or a target that must not be written",
     EXIT_SOLVE: "a solve did not converge or failed (see --accept-unconverged)",
     EXIT_WRITE: "an output file (.blend, .pc2, report) cannot be written",
     EXIT_INTERRUPTED + signal.SIGINT: "interrupted by SIGINT (Ctrl+C), and 143 by SIGTERM: "

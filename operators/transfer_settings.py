@@ -112,7 +112,7 @@ class STRETCH_TRANSFER_PG_settings(bpy.types.PropertyGroup):
             n = len(self.source.data.vertices)
             return f"no selected mesh has {n} vertices like the source"
         deformed = self.deformed_object if self.deformed_mode == "OBJECT" else None
-        return api.transfer_problem(self.source, targets, deformed)
+        return api.transfer_problem(self.source, targets, deformed, self.other_topology)
 
     def transfer_problem(self, context: bpy.types.Context) -> str | None:
         """Why Transfer cannot run, or ``None``."""
@@ -121,12 +121,16 @@ class STRETCH_TRANSFER_PG_settings(bpy.types.PropertyGroup):
             return problem
         if self.deformed_mode == "OBJECT" and self.deformed_object is None:
             return "pick a deformed source"
-        return api.transfer_problem(self.source, self.targets(context), self.deformed_argument())
+        return api.transfer_problem(
+            self.source, self.targets(context), self.deformed_argument(), self.other_topology
+        )
 
     def transfer_all_problem(self, context: bpy.types.Context) -> str | None:
         """Why Transfer All Shape Keys cannot run, or ``None``."""
         problem = self.targets_problem(context)
-        return problem or api.transfer_all_problem(self.source, self.targets(context))
+        return problem or api.transfer_all_problem(
+            self.source, self.targets(context), self.other_topology
+        )
 
 
 def _is_mesh(ob) -> bool:

@@ -450,6 +450,13 @@ class Transfer:
             info.warnings.append(MIRRORED_WARNING)
             positions = positions * MIRROR
             guess = None if guess is None else guess * MIRROR
+        if self.correspondence is not None:
+            info.warnings.append(
+                "the target has its own topology: its vertices were bound to the source's "
+                f"surface from geometry ({self.correspondence.folded_share:.1%} of its "
+                "triangles folded there); in a face an expression can slide onto the part "
+                "next to it"
+            )
         info.seconds["total"] = time.perf_counter() - t_start
         return TransferResult(positions, info, guess)
 

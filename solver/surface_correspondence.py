@@ -47,6 +47,10 @@ UNCOVERED_SHARE = 0.05
 OVERHANG_SHARE = 0.02
 
 
+class UncoveredTargetError(ValueError):
+    """The source, fitted onto the target, does not cover it: no binding can be trusted."""
+
+
 @dataclass
 class SurfaceBinding:
     """Each target vertex as a point of the source's surface: ``corners`` (k, 3) source
@@ -86,8 +90,9 @@ def find_correspondence(
 
     Raises
     ------
-    ValueError
-        When the fitted source does not cover the target (:data:`UNCOVERED_SHARE`).
+    UncoveredTargetError
+        When the fitted source does not cover the target (:data:`UNCOVERED_SHARE`,
+        :data:`OVERHANG_SHARE`).
     """
     fitted = fit_onto(source, source_triangles, target, target_triangles)
     points, triangle, weights = closest_points(target, fitted, source_triangles)
@@ -102,7 +107,7 @@ def find_correspondence(
             if uncovered > UNCOVERED_SHARE
             else f"{hanging:.0%} of the source's vertices stay"
         )
-        raise ValueError(
+        raise UncoveredTargetError(
             f"target_rest: {what} farther than {FAR:.0%} of its size from the other mesh once "
             "the source is fitted onto it: the source does not cover the target (another "
             "body part, or a mesh much larger or smaller than the source)"

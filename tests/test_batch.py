@@ -75,6 +75,15 @@ def build_scene(bpy, scenes) -> None:
     hero_twin = scenes.link(hero.copy())  # Alt+D of a target
     hero_twin.name = "HeroTwin"
     hero_twin.location.x += 3.0
+    import bmesh
+
+    remeshed = scenes.copy_object(hero, "HeroRemeshed")  # Hero's surface, its own topology
+    remeshed.vertex_groups.clear()
+    mesh = bmesh.new()
+    mesh.from_mesh(remeshed.data)
+    bmesh.ops.subdivide_edges(mesh, edges=mesh.edges[:], cuts=1, use_grid_fill=True)
+    mesh.to_mesh(remeshed.data)
+    mesh.free()
     bpy.context.scene.frame_set(1)
 
 
@@ -202,6 +211,24 @@ def scenes_key(bpy, path, object_name, key_name):
     import blender_scenes
 
     return blender_scenes.key_positions(open_blend(bpy, path)[object_name], key_name)
+
+
+def test_other_topology_puts_a_key_on_a_target_of_its_own_mesh(bpy_module, scene_file, tmp_path):
+    out, report = tmp_path / "out.blend", tmp_path / "report.json"
+    arguments = ("--source", "Base", "--target", "HeroRemeshed", "--key", "Smile")
+    succeeded(run_batch(scene_file, *arguments, "--other-topology", "--output", out,
+                        "--report", report))  # fmt: skip
+    [key] = json.loads(report.read_text())["targets"][0]["keys"]
+    assert any("its own topology" in warning for warning in key["warnings"])
+    target = open_blend(bpy_module, out)["HeroRemeshed"]
+    import blender_scenes
+
+    rest = blender_scenes.positions(target)
+    smile = blender_scenes.key_positions(target, "Smile")
+    assert len(smile) == len(target.data.vertices) > 507  # the target's own vertices
+    moved = np.linalg.norm(smile - rest, axis=1)
+    assert moved.max() > 1e-2 and np.isfinite(smile).all()
+    assert (moved < 1e-6).mean() > 0.2  # what the smile leaves still stays still
 
 
 def test_no_temporary_file_name_is_printed(scene_file, tmp_path):
@@ -433,7 +460,10 @@ BAD_RUNS = {
     "pattern matches none": (3, ["--keys", "brow*"], "matches the pattern 'brow\\*'"),
     "missing pin group": (3, ["--all-keys", "--pin-group", "nape"], "no vertex group 'nape'"),
     "mismatched meshes": (4, ["--source", "Base", "--target", "Cube", "--all-keys"],
-                          "507 and 152 vertices"),
+                          "507 and 152 vertices .turn on Other Topology"),
+    "a target the source does not cover": (4, ["--source", "Base", "--target", "Cube",
+                                              "--all-keys", "--other-topology"],
+                                           "the source does not cover the target"),
     "not a mesh": (4, ["--source", "Arm", "--target", "Arm rig", "--frames", "1-2"],
                    "not a mesh"),
     "source gains vertices mid-animation": (4, ["--source", "ArmBroken", "--target", "ArmHero",

@@ -132,6 +132,7 @@ class VIEW3D_PT_stretch_transfer_options(_SidebarTab, bpy.types.Panel):
         layout.prop(settings, "key_name")
         layout.prop(settings, "replace")
         layout.prop(settings, "accept_unconverged")
+        layout.prop(settings, "other_topology")
 
 
 class VIEW3D_PT_stretch_transfer_keys(_SidebarTab, bpy.types.Panel):
