@@ -67,7 +67,10 @@ test-zip: build venv42
 	$(VENV50)/bin/python scripts/run_pytest.py $(PYTEST_ARGS) tests/test_zip_install.py
 	$(VENV42)/bin/python scripts/run_pytest.py $(PYTEST_ARGS) tests/test_zip_install.py
 
-test: lint build test50 test42
+# The two lanes run at once, a core each (each is mostly one process waiting on Blender); their
+# outputs are printed lane by lane.
+test: lint build venv42
+	$(MAKE) --no-print-directory --output-sync=target -j2 test50 test42
 
 pictures: venv
 	$(VENV50)/bin/python scripts/make_pictures.py

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..solver import Polygons, Transfer, TransferResult
-from ..solver.solve_processes import RemoteTransfer, SolveProcess
+from ..solver.solve_processes import RemoteTransfer, SolveProcess, WorkerError
 from . import solver_bridge
 from .key_records import KeyRecipe
 from .pairs import Pair
@@ -187,6 +187,7 @@ class ProcessSolves(_Solves):
         self._runs = [list(range(a, b)) for a, b in itertools.pairwise(cut)]
         self._processes: list[SolveProcess] = []
         self._threads: list[threading.Thread] = []
+        self._stopping = False
 
     @property
     def finished(self) -> bool:
@@ -216,6 +217,7 @@ class ProcessSolves(_Solves):
         """Solve nothing more: the worker processes are stopped, the worker here finishes the
         job it is on unseen."""
         self._cancelled.set()
+        self._stopping = True  # what the stopped processes answer now is not their jobs' own
         for process in self._processes:
             process.close()
 
@@ -276,7 +278,9 @@ class ProcessSolves(_Solves):
             try:
                 result = solve_job(job, transfer_for(job.pair))
             except BaseException as error:
-                self._finish(index, error=Cancelled() if self._cancelled.is_set() else error)
+                # A job that failed by itself keeps its error, even after another one failed.
+                stopped = self._stopping and isinstance(error.__cause__, WorkerError)
+                self._finish(index, error=Cancelled() if stopped else error)
             else:
                 self._finish(index, result)
 

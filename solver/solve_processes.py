@@ -85,7 +85,9 @@ def serve() -> None:
 
     ``("setup", pair, args, kwargs)`` makes a ``Transfer(*args, **kwargs)`` for ``pair``
     (answered only if it fails); ``("solve", job, pair, args, kwargs)`` answers
-    ``("result", job, TransferResult)`` or ``("error", job, kind, message, where)``.
+    ``("result", job, TransferResult)`` or ``("error", job, error, where)``: the solver's own
+    ``ValueError`` (or subclass) or ``FloatingPointError`` itself, or, for anything else, a
+    :class:`WorkerError` with the traceback.
     """
     from .stretch_transfer import Transfer
 
@@ -114,9 +116,9 @@ def serve() -> None:
                 raise transfer
             answer = ("result", job, transfer.solve(*args, **kwargs))
         except (ValueError, FloatingPointError) as error:
-            answer = ("error", job, type(error).__name__, str(error), "")
+            answer = ("error", job, error, "")
         except Exception as error:
-            answer = ("error", job, "WorkerError", repr(error), traceback.format_exc())
+            answer = ("error", job, WorkerError(repr(error)), traceback.format_exc())
         write_message(answers, answer)
 
 
@@ -166,10 +168,10 @@ class SolveProcess:
                 raise WorkerError(f"a solve process ended (exit code {code})") from error
         if answer[0] == "result":
             return answer[2]
-        _, _, kind, message, where = answer
-        raise {"ValueError": ValueError, "FloatingPointError": FloatingPointError}.get(
-            kind, WorkerError
-        )(message + (f"\n{where}" if where else ""))
+        _, _, error, where = answer
+        if where:
+            error.add_note(where)
+        raise error
 
     def close(self) -> None:
         """Let the worker leave (at once, if it is solving: its answer is not wanted)."""

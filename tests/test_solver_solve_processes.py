@@ -3,10 +3,11 @@
 
 import numpy as np
 import pytest
-from procedural_meshes import bend, cross_pose_limb_case
+from procedural_meshes import bend, cross_pose_limb_case, tube
 
-from solver import Transfer
+from solver import Polygons, Transfer
 from solver.solve_processes import SolveProcess, WorkerError
+from solver.surface_correspondence import UncoveredTargetError
 
 
 @pytest.fixture
@@ -40,6 +41,18 @@ def test_a_worker_raises_the_solvers_own_errors_and_goes_on(worker):
     with pytest.raises(ValueError, match="target_rest"):  # the setup's error, at its first solve
         broken.solve(case.source_deformed)
     assert np.isfinite(there.solve(case.source_deformed).positions).all()
+
+
+def test_a_worker_raises_the_solvers_own_error_classes(worker):
+    """Not only ValueError itself: a subclass the caller tells apart comes back as itself."""
+    source, faces = tube(20, 12)
+    one, one_faces = tube(20, 12)
+    two = np.vstack([one, one + [3.0, 0.0, 0.0]])  # two tubes: the source covers one
+    sizes = np.concatenate([one_faces.sizes, one_faces.sizes])
+    indices = np.concatenate([one_faces.indices, one_faces.indices + len(one)])
+    there = worker.transfer(1, source, two, faces, target_faces=Polygons(sizes, indices))
+    with pytest.raises(UncoveredTargetError, match="does not cover the target"):
+        there.solve(source)
 
 
 def test_a_worker_that_ended_is_a_worker_error_not_a_hang():
