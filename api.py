@@ -250,7 +250,7 @@ def start_solve_processes(workers: int | None = None) -> None:
     """Start, ahead of a ``plan.solve(workers, processes=True)``, the worker processes it will
     take (each needs a moment to start: it starts while the caller reads its scene).
     ``workers`` as for that solve (None: every core)."""
-    parallel_solves.start_processes(workers or os.cpu_count() or 1)
+    parallel_solves.start_processes(workers)
 
 
 def stop_solve_processes() -> None:

@@ -118,14 +118,12 @@ OTHER_TOPOLOGY_HINT = " (turn on Other Topology to bind it to the source's surfa
 
 
 def vertex_count_problem(
-    source: bpy.types.Object, other: bpy.types.Object, role: str, other_topology: bool = False
+    source: bpy.types.Object, other: bpy.types.Object, role: str
 ) -> Problem | None:
-    """Do ``source`` and ``other`` (in ``role``) have the same number of vertices? Cheap.
-    With ``other_topology`` the answer is still given (the target has its own topology), but a
-    target is not refused for it by the callers."""
+    """Do ``source`` and ``other`` (in ``role``) have the same number of vertices? Cheap."""
     n_source, n_other = len(source.data.vertices), len(other.data.vertices)
     if n_source != n_other:
-        hint = OTHER_TOPOLOGY_HINT if role == "target" and not other_topology else ""
+        hint = OTHER_TOPOLOGY_HINT if role == "target" else ""
         return Problem(
             f"source and {role} have {n_source} and {n_other} vertices{hint}", MismatchError
         )
@@ -138,7 +136,6 @@ def connectivity_problem(
     source: bpy.types.Object,
     other: bpy.types.Object,
     role: str,
-    other_topology: bool = False,
 ) -> Problem | None:
     """Do two meshes with equal vertex counts join their vertices the same way?
 
@@ -152,8 +149,7 @@ def connectivity_problem(
     return Problem(
         f"the {role} '{other.name}' has as many vertices as the source but other "
         f"connectivity ({len(source_polygons[0])} and {len(other_polygons[0])} faces, "
-        "joining other vertices)"
-        + (OTHER_TOPOLOGY_HINT if role == "target" and not other_topology else ""),
+        "joining other vertices)" + (OTHER_TOPOLOGY_HINT if role == "target" else ""),
         MismatchError,
     )
 

@@ -141,21 +141,21 @@ def check_pair(
     require_mesh(source, "source")
     require_mesh(target, "target")
     require(mesh_checks.target_problem(source, target, deformed))
+    # A target of other topology is refused unless the options take one.
     other = options.other_topology
-    count = mesh_checks.vertex_count_problem(source, target, "target", other_topology=other)
+    count = mesh_checks.vertex_count_problem(source, target, "target")
     require(None if other else count)
     require(mesh_checks.transform_problem(source, "source"))
     require(mesh_checks.transform_problem(target, "target"))
     polygons = mesh_arrays.polygon_arrays(source.data)
     target_polygons = mesh_arrays.polygon_arrays(target.data)
-    connectivity = count or mesh_checks.connectivity_problem(
-        polygons, target_polygons, source, target, "target", other_topology=other
+    differs = count or mesh_checks.connectivity_problem(
+        polygons, target_polygons, source, target, "target"
     )
-    if not other:
-        require(connectivity)
+    require(None if other else differs)
     check_group(target, options.pin_group, "pin group")
     check_group(target, options.mask_group, "mask group")
-    return polygons, (target_polygons if other and connectivity else None)
+    return polygons, (target_polygons if differs else None)
 
 
 def check_deformed_object(source: bpy.types.Object, deformed) -> None:

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..solver import Polygons, Transfer, TransferResult
+from ..solver import Transfer, TransferResult
 from ..solver.solve_processes import RemoteTransfer, SolveProcess, WorkerError
 from . import solver_bridge
 from .key_records import KeyRecipe
@@ -293,13 +293,14 @@ class ProcessSolves(_Solves):
         def remote(pair: Pair) -> object:
             key = id(pair)
             if key not in remotes:
-                remotes[key] = process.transfer(
-                    key,
+                args, kwargs = solver_bridge.transfer_arguments(
                     pair.source_rest,
                     pair.target_rest,
-                    Polygons(*pair.polygons),
-                    **solver_bridge.transfer_kwargs(pair.options, pair.target_polygons),
+                    pair.polygons,
+                    pair.options,
+                    pair.target_polygons,
                 )
+                remotes[key] = process.transfer(key, *args, **kwargs)
             return remotes[key]
 
         return lambda worker: self._work(worker, remote)
@@ -309,10 +310,11 @@ class ProcessSolves(_Solves):
 _started: list[SolveProcess] = []
 
 
-def start_processes(workers: int) -> None:
-    """Start the worker processes that a run of ``workers`` solves at once will take (a new
-    process takes a moment to import the solver: it does so while the run reads its scene)."""
-    count = min(int(workers), os.cpu_count() or 1) - 1
+def start_processes(workers: int | None) -> None:
+    """Start the worker processes that a run of ``workers`` solves at once (None: every core)
+    will take (a new process takes a moment to import the solver: it does so while the run
+    reads its scene)."""
+    count = default_workers(1, workers) - 1  # no pair is read yet: the cores alone
     try:
         while len(_started) < count:
             _started.append(SolveProcess())

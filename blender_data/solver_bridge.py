@@ -8,11 +8,13 @@ quality (a per-solve setting). They are kept in a small module-level cache keyed
 exactly those inputs and the options that shape a setup: an edited mesh gets a fresh
 ``Transfer`` and a stale one is never used.
 
-:func:`transfer_kwargs` and :func:`solve_kwargs` alone turn :class:`~options.TransferOptions`
-into the solver's keyword arguments. Solver errors are turned into the project's own here,
-naming what was being solved: a ``ValueError`` (values the solver refuses) into
-:class:`~errors.BadOptionError`, a ``FloatingPointError`` (a numerical failure) into
-:class:`~errors.NotConvergedError`.
+:func:`transfer_arguments` (with :func:`transfer_kwargs`) and :func:`solve_kwargs` alone turn
+:class:`~options.TransferOptions` into the solver's arguments, for a ``Transfer`` here or in a
+solve process. Solver errors are turned into the project's own here (:func:`project_error`),
+naming what was being solved: a target the source does not cover into
+:class:`~errors.MismatchError`, any other ``ValueError`` (values the solver refuses) into
+:class:`~errors.BadOptionError`, a ``FloatingPointError`` (a numerical failure) or a solve
+process that ended into :class:`~errors.NotConvergedError`.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from ..solver import Polygons, Transfer, TransferResult
 from ..solver.lru_cache import LRUCache
 from ..solver.solve_processes import WorkerError
 from ..solver.surface_correspondence import UncoveredTargetError
-from .errors import BadOptionError, MismatchError, NotConvergedError
+from .errors import BadOptionError, MismatchError, NotConvergedError, StretchTransferError
 from .options import QUALITY_PRESETS, TransferOptions
 
 # While the Ratio slider is dragged each move is solved to the fast preset's tolerance, without
@@ -42,20 +44,49 @@ CACHE_SIZE = 6
 CACHE_VERTICES = 300_000
 
 
-def transfer_kwargs(
-    options: TransferOptions, target_polygons: tuple[np.ndarray, np.ndarray] | None = None
-) -> dict:
+def transfer_kwargs(options: TransferOptions) -> dict:
     """The solver's keyword arguments for a ``Transfer`` made with ``options``: what shapes the
     springs and the factorisations, and nothing else, so that one setup serves every ratio,
-    method and quality of a pair; ``target_faces`` for a target of its own topology."""
-    kwargs = {
+    method and quality of a pair."""
+    return {
         "bending": options.bending,
         "internal": options.internal,
         "keep_static": options.keep_static,
     }
+
+
+def transfer_arguments(
+    source_rest: np.ndarray,
+    target_rest: np.ndarray,
+    polygons: tuple[np.ndarray, np.ndarray],
+    options: TransferOptions,
+    target_polygons: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[tuple, dict]:
+    """The arguments and keywords of the pair's ``Transfer``, here or in a solve process;
+    ``target_polygons`` are the target's own, when its topology is another."""
+    kwargs = transfer_kwargs(options)
     if target_polygons is not None:
         kwargs["target_faces"] = Polygons(*target_polygons)
-    return kwargs
+    return (source_rest, target_rest, Polygons(*polygons)), kwargs
+
+
+def project_error(
+    error: Exception, sentence: str, target_name: str, key_name: str
+) -> StretchTransferError:
+    """The project's error for a solver's ``error``; ``sentence`` says what could not be done
+    ("Cannot solve key 'Smile' on 'Hero'")."""
+    message = f"{sentence}: {error}"
+    if isinstance(error, UncoveredTargetError):
+        return MismatchError(message)
+    if isinstance(error, ValueError):
+        return BadOptionError(message)
+    if isinstance(error, WorkerError):
+        message += " before it answered (out of memory, or killed); nothing was written"
+    return NotConvergedError(message, None, target_name, key_name)
+
+
+# What a solver call may raise that project_error turns into the project's own.
+SOLVER_ERRORS = (ValueError, FloatingPointError, WorkerError)
 
 
 def solve_kwargs(options: TransferOptions, preview: bool) -> dict:
@@ -97,25 +128,20 @@ def pair_transfer(
     ``pair_name`` ("from 'Head' onto 'Head.001'") and ``target_name`` only name the pair in
     error messages; ``target_polygons`` are the target's own, when its topology is another.
     """
-    kwargs = transfer_kwargs(options, target_polygons)
-    shaping = sorted((k, v) for k, v in kwargs.items() if k != "target_faces")
     other = () if target_polygons is None else target_polygons
-    digest = _digest(source_rest, target_rest, *polygons, *other, repr(shaping))
+    shaping = repr(sorted(transfer_kwargs(options).items()))
+    digest = _digest(source_rest, target_rest, *polygons, *other, shaping)
     transfer = _cache.get(digest)
     if transfer is not None:
         statistics.hits += 1
         return transfer
     statistics.misses += 1
+    args, kwargs = transfer_arguments(source_rest, target_rest, polygons, options, target_polygons)
     try:
-        transfer = Transfer(source_rest, target_rest, Polygons(*polygons), **kwargs)
-    except UncoveredTargetError as error:
-        raise MismatchError(f"Cannot set up the transfer {pair_name}: {error}") from error
-    except ValueError as error:
-        raise BadOptionError(f"Cannot set up the transfer {pair_name}: {error}") from error
-    except FloatingPointError as error:
-        raise NotConvergedError(
-            f"Cannot set up the transfer {pair_name}: {error}", None, target_name, ""
-        ) from error
+        transfer = Transfer(*args, **kwargs)
+    except SOLVER_ERRORS as error:
+        sentence = f"Cannot set up the transfer {pair_name}"
+        raise project_error(error, sentence, target_name, "") from error
     # The limits as they are now (tests lower CACHE_VERTICES to watch a pair being dropped).
     _cache.size, _cache.budget = CACHE_SIZE, CACHE_VERTICES
     return _cache.put(digest, transfer)
@@ -147,20 +173,8 @@ def solve(
             previous=previous,
             **solve_kwargs(options, preview),
         )
-    except ValueError as error:
-        raise BadOptionError(f"Cannot solve {what}: {error}") from error
-    except FloatingPointError as error:
-        raise NotConvergedError(
-            f"Cannot solve {what}: {error}", None, target_name, key_name
-        ) from error
-    except WorkerError as error:
-        raise NotConvergedError(
-            f"Cannot solve {what}: {error} before it answered (out of memory, or killed); "
-            "nothing was written",
-            None,
-            target_name,
-            key_name,
-        ) from error
+    except SOLVER_ERRORS as error:
+        raise project_error(error, f"Cannot solve {what}", target_name, key_name) from error
 
 
 # The last float64 answer of each transferred key, in world space. The key itself holds

@@ -192,8 +192,9 @@ class Transfer:
         # A target of its own topology is solved through a source of its topology: the
         # target's vertices bound to the source's surface (solver/surface_correspondence.py).
         self.correspondence: Correspondence | None = None
+        count = None if target_faces is not None else len(source_rest)
+        target_rest = check_positions("target_rest", target_rest, count)
         if target_faces is not None:
-            target_rest = check_positions("target_rest", target_rest)
             source_triangles = polygon_mesh(faces, len(source_rest)).triangles
             target_mesh = polygon_mesh(target_faces, len(target_rest))
             same = len(target_rest) == len(source_rest) and np.array_equal(
@@ -207,7 +208,6 @@ class Transfer:
                 self.correspondence.seconds = time.perf_counter() - found
                 source_rest = self.correspondence.binding.read(source_rest)
                 faces = target_faces
-        target_rest = check_positions("target_rest", target_rest, len(source_rest))
         # A mirror image of the source (inside out under their shared faces) is solved as the
         # mirror image of the transfer onto its reflection, which faces the source's way.
         self.mirrored = is_mirror_image(source_rest, target_rest)
