@@ -68,7 +68,7 @@ from .blender_data.options import (
     TRANSFER_METHODS,
     TransferOptions,
 )
-from .blender_data.pairs import Deformed
+from .blender_data.pairs import LANDMARK_PREFIX, Deformed
 from .blender_data.ratio_solving import RatioSolve
 from .blender_data.record_properties import option_properties
 from .blender_data.shape_key_transfer import (
@@ -84,6 +84,7 @@ from .transfer_option_table import TRANSFER_OPTIONS, TransferOption
 __all__ = [
     "DEFAULT_OPTIONS",
     "DEFORMED_MODE_ITEMS",
+    "LANDMARK_PREFIX",
     "QUALITIES",
     "QUALITY_PRESETS",
     "RATIO_LIMIT",
@@ -117,6 +118,7 @@ __all__ = [
     "compute_animation",
     "compute_shape_key",
     "default_workers",
+    "landmark_groups",
     "make_output_folders",
     "matching_shape_keys",
     "option_properties",
@@ -446,6 +448,14 @@ def transfer_problem(
     )
     problem = problem or mesh_checks.deformed_problem(source, deformed)
     return None if problem is None else str(problem)
+
+
+def landmark_groups(source: bpy.types.Object, target: bpy.types.Object) -> list[str]:
+    """The vertex groups that tie a target of its own topology to ``source``: those whose
+    names start with :data:`LANDMARK_PREFIX` and that both meshes have. Each is the same
+    feature on both (a point, a lid's rim, the line of the lips); a transfer with
+    ``other_topology`` keeps them together when it binds the target to the source."""
+    return pairs.landmark_names(source, target)
 
 
 def transfer_all_problem(

@@ -84,6 +84,20 @@ def bend(
     return np.stack([out_x + axis_offset, y, out_z], axis=1)
 
 
+def bump(positions: np.ndarray, towards: float, height: float = 0.15) -> np.ndarray:
+    """A bump pushed ``height`` out of a :func:`tube`'s side at angle ``towards`` (radians
+    about z from the x axis), halfway up a tube of length 4; the rest stays."""
+    p = np.asarray(positions, dtype=np.float64)
+    angle = np.arctan2(p[:, 1], p[:, 0])
+    radius = np.hypot(p[:, 0], p[:, 1])
+    apart = np.angle(np.exp(1j * (angle - towards)))
+    weight = np.clip(1 - (apart / 0.6) ** 2 - ((p[:, 2] - 2.0) / 0.6) ** 2, 0, None)
+    weight[radius < 1e-9] = 0.0
+    out = p.copy()
+    out[:, :2] += (height * weight / np.maximum(radius, 1e-9))[:, None] * p[:, :2]
+    return out
+
+
 def bend_toward(
     positions: np.ndarray, angle: float, start: float, end: float, azimuth: float
 ) -> np.ndarray:

@@ -31,6 +31,11 @@ from .options import TransferOptions
 
 Deformed = bpy.types.Object | str | None
 
+# Vertex groups whose names start so, on the source and on a target of its own topology under
+# the same name, are landmarks: the same feature on both (a point, a lid's rim, the lips).
+# Deform groups often share names across meshes and are left out by the prefix.
+LANDMARK_PREFIX = "Landmark"
+
 
 @dataclass
 class Pair:
@@ -50,8 +55,8 @@ class Pair:
     pins: np.ndarray | None
     target_name: str  # for messages from a solve running off the main thread
     target_state: bytes = b""  # mesh_arrays.shape_fingerprint of the target as it was read
-    # The target's own polygons when its topology is not the source's (other_topology).
-    target_polygons: tuple[np.ndarray, np.ndarray] | None = None
+    # The target's own polygons and landmarks when its topology is not the source's.
+    target_topology: solver_bridge.TargetTopology | None = None
     _transfer: Transfer | None = field(default=None, repr=False)
     _setting_up: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
@@ -75,7 +80,7 @@ class Pair:
                     self.options,
                     pair_name=self.pair_name,
                     target_name=self.target_name,
-                    target_polygons=self.target_polygons,
+                    target_topology=self.target_topology,
                 )
             return self._transfer
 
@@ -158,6 +163,33 @@ def check_pair(
     return polygons, (target_polygons if differs else None)
 
 
+def landmark_names(source: bpy.types.Object, target: bpy.types.Object) -> list[str]:
+    """The landmark vertex groups of ``source`` and ``target``: names that start with
+    :data:`LANDMARK_PREFIX` and are on both, in order."""
+    own = {g.name for g in target.vertex_groups if g.name.startswith(LANDMARK_PREFIX)}
+    return sorted(own & {g.name for g in source.vertex_groups})
+
+
+def read_landmarks(
+    source: bpy.types.Object, target: bpy.types.Object
+) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """Each landmark group's vertices on the source and on the target (a :class:`MissingInputError`
+    for a group that is empty on either)."""
+    out = []
+    for name in landmark_names(source, target):
+        ids = []
+        for ob in (source, target):
+            members = np.flatnonzero(mesh_arrays.vertex_group_weights(ob, name) > 0)
+            if len(members) == 0:
+                raise MissingInputError(
+                    f"Landmark group '{name}' has no vertices on '{ob.name}': assign the "
+                    "feature's vertices on both meshes, or rename the group"
+                )
+            ids.append(members)
+        out.append((ids[0], ids[1]))
+    return tuple(out)
+
+
 def check_deformed_object(source: bpy.types.Object, deformed) -> None:
     """Can the mesh object ``deformed`` be the source deformed? Raise if not."""
     require_mesh(deformed, "deformed source")
@@ -186,6 +218,9 @@ def prepare_pair(source: bpy.types.Object, target, recipe: KeyRecipe) -> Pair:
     target_rest = mesh_arrays.rest_positions_world(target)
     matrix = mesh_arrays.world_matrix(target)
     state = mesh_arrays.shape_fingerprint(target)
+    topology = None
+    if target_polygons is not None:
+        topology = solver_bridge.TargetTopology(target_polygons, read_landmarks(source, target))
     return Pair(
         source,
         target,
@@ -197,7 +232,7 @@ def prepare_pair(source: bpy.types.Object, target, recipe: KeyRecipe) -> Pair:
         pins,
         target.name,
         state,
-        target_polygons,
+        topology,
     )
 
 

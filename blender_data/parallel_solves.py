@@ -298,7 +298,7 @@ class ProcessSolves(_Solves):
                     pair.target_rest,
                     pair.polygons,
                     pair.options,
-                    pair.target_polygons,
+                    pair.target_topology,
                 )
                 remotes[key] = process.transfer(key, *args, **kwargs)
             return remotes[key]

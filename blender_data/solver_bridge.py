@@ -44,6 +44,18 @@ CACHE_SIZE = 6
 CACHE_VERTICES = 300_000
 
 
+@dataclass(frozen=True)
+class TargetTopology:
+    """A target of its own topology: its polygons, and the landmarks that tie it to the
+    source (pairs of source and target vertex indices, one pair per landmark vertex group)."""
+
+    polygons: tuple[np.ndarray, np.ndarray]
+    landmarks: tuple[tuple[np.ndarray, np.ndarray], ...] = ()
+
+    def digest_parts(self) -> tuple:
+        return (*self.polygons, *(ids for pair in self.landmarks for ids in pair))
+
+
 def transfer_kwargs(options: TransferOptions) -> dict:
     """The solver's keyword arguments for a ``Transfer`` made with ``options``: what shapes the
     springs and the factorisations, and nothing else, so that one setup serves every ratio,
@@ -60,13 +72,15 @@ def transfer_arguments(
     target_rest: np.ndarray,
     polygons: tuple[np.ndarray, np.ndarray],
     options: TransferOptions,
-    target_polygons: tuple[np.ndarray, np.ndarray] | None = None,
+    target_topology: TargetTopology | None = None,
 ) -> tuple[tuple, dict]:
     """The arguments and keywords of the pair's ``Transfer``, here or in a solve process;
-    ``target_polygons`` are the target's own, when its topology is another."""
+    ``target_topology`` is the target's own, when it is another."""
     kwargs = transfer_kwargs(options)
-    if target_polygons is not None:
-        kwargs["target_faces"] = Polygons(*target_polygons)
+    if target_topology is not None:
+        kwargs["target_faces"] = Polygons(*target_topology.polygons)
+        if target_topology.landmarks:
+            kwargs["landmarks"] = list(target_topology.landmarks)
     return (source_rest, target_rest, Polygons(*polygons)), kwargs
 
 
@@ -121,14 +135,14 @@ def pair_transfer(
     options: TransferOptions,
     pair_name: str,
     target_name: str,
-    target_polygons: tuple[np.ndarray, np.ndarray] | None = None,
+    target_topology: TargetTopology | None = None,
 ) -> Transfer:
     """The cached ``Transfer`` for these rest shapes, connectivity and options (built if new).
 
     ``pair_name`` ("from 'Head' onto 'Head.001'") and ``target_name`` only name the pair in
-    error messages; ``target_polygons`` are the target's own, when its topology is another.
+    error messages; ``target_topology`` is the target's own, when it is another.
     """
-    other = () if target_polygons is None else target_polygons
+    other = () if target_topology is None else target_topology.digest_parts()
     shaping = repr(sorted(transfer_kwargs(options).items()))
     digest = _digest(source_rest, target_rest, *polygons, *other, shaping)
     transfer = _cache.get(digest)
@@ -136,7 +150,7 @@ def pair_transfer(
         statistics.hits += 1
         return transfer
     statistics.misses += 1
-    args, kwargs = transfer_arguments(source_rest, target_rest, polygons, options, target_polygons)
+    args, kwargs = transfer_arguments(source_rest, target_rest, polygons, options, target_topology)
     try:
         transfer = Transfer(*args, **kwargs)
     except SOLVER_ERRORS as error:

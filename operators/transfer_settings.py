@@ -104,6 +104,19 @@ class STRETCH_TRANSFER_PG_settings(bpy.types.PropertyGroup):
             **{name: getattr(self, name) for name in api.TransferOptions.names()}
         )
 
+    def topology_note(self, context: bpy.types.Context) -> str | None:
+        """What the panel says of a target of its own topology (with Other Topology on): that
+        it is bound to the source from geometry, and by which landmark groups."""
+        target = self.listed_object(context)
+        source = self.source
+        if not self.other_topology or not _is_mesh(source) or target in (None, source):
+            return None
+        if len(target.data.vertices) == len(source.data.vertices):
+            return None  # the same topology, or the connectivity check says otherwise
+        names = api.landmark_groups(source, target)
+        held = ", ".join(names) if names else f"none (groups named '{api.LANDMARK_PREFIX}...')"
+        return f"Own topology, bound from geometry. Landmarks: {held}"
+
     # -- why a button cannot run (cheap checks, for poll) ----------------------------------------
 
     def targets_problem(self, context: bpy.types.Context) -> str | None:

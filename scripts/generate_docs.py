@@ -67,6 +67,7 @@ API_SECTIONS = {
         "check_targets",
         "matching_shape_keys",
         "check_frames",
+        "landmark_groups",
         "check_output_paths",
         "check_cache_paths",
     ],
@@ -91,6 +92,7 @@ API_SECTIONS = {
         "QUALITIES",
         "TRANSFER_METHODS",
         "RATIO_LIMIT",
+        "LANDMARK_PREFIX",
     ],
     "Results": [
         "TransferOutcome",

@@ -8,6 +8,10 @@ Pictures:
 - ``makehuman_crosspose.png``: a target standing in another rest pose (T-pose) gets the
   source's bent elbow, our stretch transfer beside the plain deformation-gradient transfer,
   each with its error ``rel`` (bench/procedural_meshes.py) under it.
+- ``makehuman_other_topology.png``: MakeHuman's base mesh waving, transferred onto a proxy of
+  its own mesh fitted to another body: ours beside Blender's Surface Deform (SD) bound to the
+  source after a Shrinkwrap, and bound to the source as our registration fits it, each with
+  its ``rel``.
 - ``makehuman_pose.png`` and ``ict_face_expression.png``: the shared real meshes
   (``../shared/data``) side by side: source, source deformed, target, the result of the solver
   (``solver.Transfer``), and the data set's own reference for the target. Rendered with Cycles
@@ -76,6 +80,7 @@ class Panel:
     title: str
     positions: np.ndarray  # (n, 3), the data set's y-up axes
     colour: tuple[float, float, float]
+    polygons: tuple[np.ndarray, np.ndarray] | None = None  # its own (sizes, indices), if any
 
 
 def import_bpy():
@@ -173,16 +178,32 @@ def setup_render(bpy, width: int, height: int, samples: int) -> None:
 
 
 def render_side_by_side(
-    panels: list[Panel], sizes, indices, output: Path, width: int = 1000, samples: int = 24
+    panels: list[Panel],
+    sizes,
+    indices,
+    output: Path,
+    width: int = 1000,
+    samples: int = 24,
+    framed_by: float = 0.0,
 ) -> Path:
-    """Render the panels in a row, front view, orthographic, each with its title beneath."""
+    """Render the panels in a row, front view, orthographic, each with its title beneath.
+
+    ``framed_by`` (a percentage) frames each panel without that share of its vertices at
+    either end: a result with a few vertices flung far out is shown, cut off, at the scale of
+    the others.
+    """
     bpy = import_bpy()
     bpy.ops.wm.read_homefile(use_empty=True, use_factory_startup=True)
     placed = [y_up_to_z_up(panel.positions) for panel in panels]
-    widths = [np.ptp(p[:, 0]) for p in placed]
+
+    def span(p: np.ndarray, axis: int) -> tuple[float, float]:
+        low, high = np.percentile(p[:, axis], [framed_by, 100.0 - framed_by])
+        return float(low), float(high)
+
+    widths = [np.subtract(*span(p, 0)[::-1]) for p in placed]
     gap = 0.12 * max(widths)
-    top = max(p[:, 2].max() for p in placed)
-    bottom = min(p[:, 2].min() for p in placed)
+    top = max(span(p, 2)[1] for p in placed)
+    bottom = min(span(p, 2)[0] for p in placed)
     height = top - bottom
     label_size = 0.07 * height
     x = 0.0
@@ -190,8 +211,9 @@ def render_side_by_side(
     labels = []
     for panel, positions, panel_width in zip(panels, placed, widths, strict=True):
         centre_x = x + panel_width / 2
-        shifted = positions - [positions[:, 0].min() + panel_width / 2 - centre_x, 0.0, 0.0]
-        mesh_object(bpy, panel.title, shifted, sizes, indices, panel.colour)
+        shifted = positions - [span(positions, 0)[0] + panel_width / 2 - centre_x, 0.0, 0.0]
+        own = panel.polygons or (sizes, indices)
+        mesh_object(bpy, panel.title, shifted, *own, panel.colour)
         labels.append(
             text_object(bpy, panel.title, (centre_x, 0.0, bottom - 0.04 * height), label_size)
         )
@@ -364,6 +386,51 @@ def picture_crosspose(folder: Path) -> Path:
         )
     ]
     return render_side_by_side(panels, sizes, indices, folder / "makehuman_crosspose.png", 1400)
+
+
+def picture_other_topology(folder: Path) -> Path:
+    """MakeHuman's base mesh waving, onto a proxy of its own mesh fitted to another body: ours
+    beside Blender's Surface Deform route (bench/other_topology_targets.py runs both)."""
+    import other_topology_targets as routes
+
+    from solver import Polygons, Transfer
+
+    data = load_shared("makehuman/makehuman_difftopo_dev.npz")
+    group = "female_generic"
+    wave = [str(name) for name in data["deform_names"]].index("wave")
+    source, deformed = data["S"].astype(np.float64), data["Sd"][wave].astype(np.float64)
+    target = data[f"{group}_T"].astype(np.float64)
+    reference = data[f"{group}_GT"][wave].astype(np.float64)
+    base = (data["base_poly_sizes"], data["base_poly_indices"])
+    proxy = (data[f"{group}_poly_sizes"], data[f"{group}_poly_indices"])
+    ours = (
+        Transfer(source, target, Polygons(*base), target_faces=Polygons(*proxy))
+        .solve(deformed)
+        .positions
+    )
+    blender = routes.Blender()
+    proxy_polygons = routes.polygons_of(*proxy)
+    wrapped = blender.shrinkwrapped(source, routes.polygons_of(*base), target, proxy_polygons)
+    triangles = data["base_faces_tri"].tolist()
+    offsets = [deformed - source]
+    (wrapped_bind,) = blender.surface_deform(wrapped, offsets, triangles, target, proxy_polygons)
+    fitted = routes.fit_onto(source, data["base_faces_tri"], target, data[f"{group}_faces_tri"])
+    (fitted_bind,) = blender.surface_deform(fitted, offsets, triangles, target, proxy_polygons)
+
+    def error(result: np.ndarray) -> str:
+        return f"{routes.rel(result, reference, target, expression=False):.3f}"
+
+    panels = [
+        Panel("source (base mesh)", source, SOURCE_COLOUR),
+        Panel("source waving", deformed, DEFORMED_COLOUR),
+        Panel("target (own mesh)", target, TARGET_COLOUR, proxy),
+        Panel(f"ours: rel {error(ours)}", ours, RESULT_COLOUR, proxy),
+        Panel(f"Shrinkwrap, SD: {error(wrapped_bind)}", wrapped_bind, SOURCE_COLOUR, proxy),
+        Panel(f"our fit, SD: {error(fitted_bind)}", fitted_bind, SOURCE_COLOUR, proxy),
+        Panel("reference", reference, REFERENCE_COLOUR, proxy),
+    ]
+    output = folder / "makehuman_other_topology.png"
+    return render_side_by_side(panels, *base, output, 1600, framed_by=0.5)
 
 
 def picture_demo(folder: Path) -> Path | None:
@@ -740,6 +807,7 @@ def draw_panel_tree(bpy, panel, panels: list, layout: RecordingLayout) -> None:
 PICTURE_MAKERS: dict[str, Callable[[Path], Path | None]] = {
     "makehuman": picture_makehuman,
     "crosspose": picture_crosspose,
+    "other_topology": picture_other_topology,
     "ict": picture_ict_face,
     "demo": picture_demo,
     "panel": picture_panel,
@@ -752,7 +820,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", choices=sorted(PICTURE_MAKERS), action="append")
     parser.add_argument("--output-dir", type=Path, default=PICTURES, help="default: docs/pictures")
     arguments = parser.parse_args(argv)
-    needs_shared = {"makehuman", "crosspose", "ict"} & set(arguments.only or PICTURE_MAKERS)
+    shared = {"makehuman", "crosspose", "other_topology", "ict"}
+    needs_shared = shared & set(arguments.only or PICTURE_MAKERS)
     if needs_shared and not SHARED_DATA.is_dir():
         print(f"[pictures] shared data not found at {SHARED_DATA}", file=sys.stderr)
         return 1

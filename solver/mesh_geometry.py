@@ -32,3 +32,16 @@ def spring_lengths(positions: np.ndarray, pairs: np.ndarray) -> np.ndarray:
     """(s,) distances between the two vertices of each pair."""
     d = positions[pairs[:, 0]] - positions[pairs[:, 1]]
     return np.sqrt(np.einsum("ij,ij->i", d, d))
+
+
+def vertex_normals(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(n, 3) area-weighted unit vertex normals; zero for vertices without area around them."""
+    face = triangle_normals(positions, triangles)
+    n = len(positions)
+    corner = triangles.ravel()
+    normals = np.stack(
+        [np.bincount(corner, weights=np.repeat(face[:, k], 3), minlength=n) for k in range(3)],
+        axis=1,
+    )
+    length = np.linalg.norm(normals, axis=1)
+    return normals / np.where(length > 0, length, 1.0)[:, None]

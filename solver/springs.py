@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .mesh_geometry import triangle_normals
+from .mesh_geometry import triangle_normals, vertex_normals
 from .mesh_topology import PolygonMesh
 from .ray_casting import TriangleGrid, TriangleTree, first_hits, triangle_index
 
@@ -131,19 +131,6 @@ def bending_pairs(mesh: PolygonMesh) -> np.ndarray:
                 pairs.append([[next_to_low[occ[i]], next_to_low[occ[k]]]])
                 pairs.append([[next_to_high[occ[i]], next_to_high[occ[k]]]])
     return np.concatenate([np.asarray(p, dtype=np.int64).reshape(-1, 2) for p in pairs])
-
-
-def vertex_normals(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """(n, 3) area-weighted unit vertex normals; zero for vertices without area around them."""
-    face = triangle_normals(positions, triangles)
-    n = len(positions)
-    corner = triangles.ravel()
-    normals = np.stack(
-        [np.bincount(corner, weights=np.repeat(face[:, k], 3), minlength=n) for k in range(3)],
-        axis=1,
-    )
-    length = np.linalg.norm(normals, axis=1)
-    return normals / np.where(length > 0, length, 1.0)[:, None]
 
 
 def casting_triangles(mesh: PolygonMesh) -> np.ndarray:

@@ -49,7 +49,7 @@ from .mesh_topology import polygon_mesh
 from .prepared_shapes import PreparedShape, SourceShape
 from .rigid_alignment import is_mirror_image
 from .solve_stages import keep_stage_answer, minimize_stage
-from .surface_correspondence import Correspondence, find_correspondence
+from .surface_correspondence import Correspondence, check_landmarks, find_correspondence
 from .target_setup import TargetSetup
 from .transfer_options import TransferOptions
 
@@ -142,6 +142,10 @@ class Transfer:
         transfers through those points onto the target's own springs and frames. Solves
         still take the source's ``(n, 3)`` deformed shapes, and return the target's ``(k, 3)``.
         Faces equal to the source's take the same-topology path.
+    landmarks : sequence of (source vertices, target vertices), optional
+        With ``target_faces``: features the correspondence must keep together, each a pair of
+        index arrays (one vertex each for a point; a loop or a patch each for a rim or an
+        area). :mod:`solver.surface_correspondence` says how they pull.
 
     Raises
     ------
@@ -171,6 +175,7 @@ class Transfer:
         faces,
         *,
         target_faces=None,
+        landmarks=None,
         bending: bool = TransferOptions.bending,
         internal: bool = TransferOptions.internal,
         regularization: float = TransferOptions.regularization,
@@ -194,6 +199,13 @@ class Transfer:
         self.correspondence: Correspondence | None = None
         count = None if target_faces is not None else len(source_rest)
         target_rest = check_positions("target_rest", target_rest, count)
+        if landmarks is not None:
+            if target_faces is None:
+                raise ValueError(
+                    "landmarks: they tie a target of another topology to the source, so they "
+                    "need target_faces"
+                )
+            landmarks = check_landmarks(landmarks, len(source_rest), len(target_rest))
         if target_faces is not None:
             source_triangles = polygon_mesh(faces, len(source_rest)).triangles
             target_mesh = polygon_mesh(target_faces, len(target_rest))
@@ -203,7 +215,11 @@ class Transfer:
             if not same:
                 found = time.perf_counter()
                 self.correspondence = find_correspondence(
-                    source_rest, source_triangles, target_rest, target_mesh.triangles
+                    source_rest,
+                    source_triangles,
+                    target_rest,
+                    target_mesh.triangles,
+                    landmarks or (),
                 )
                 self.correspondence.seconds = time.perf_counter() - found
                 source_rest = self.correspondence.binding.read(source_rest)

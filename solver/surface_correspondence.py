@@ -15,6 +15,12 @@ the target's own springs and frames. The binding comes from geometry alone:
    loose (after Sumner and Popovic 2004's correspondence phase, without markers);
 3. each target vertex is bound to its closest point of the fitted source.
 
+Landmarks help where geometry alone is ambiguous: pairs of vertex sets, one on each mesh, that
+are the same feature (a point, the rim of a lid, the line of the lips). Throughout the fit
+each source vertex of a set is pulled, :data:`LANDMARK_WEIGHT` times harder than by the
+surface, to the nearest target vertex of its pair, and each target vertex of the set pulls the
+nearest source vertex of it.
+
 bench/other_topology_prototype.py measures the choices. The binding is as good as the fit:
 where the fit slides one surface's features over the other's (a thin eyelid onto the skin
 above it), the transfer there carries the wrong part's motion. :class:`Correspondence` says how
@@ -23,13 +29,15 @@ far the fit stayed from the target and how much of the target it folds.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from .mesh_geometry import cross
+from .mesh_geometry import cross, vertex_normals
+from .rigid_alignment import fit_rigid
 from .sparse_factorization import FactorizedSPD
 
 # The detail's stiffness against the pulls, from stiff to loose, and the fits at each.
@@ -37,6 +45,12 @@ STIFFNESS = (10.0, 3.0, 1.0, 0.3, 0.1, 0.03)
 FITS_PER_STIFFNESS = 3
 # Triangles searched per point: those around this many nearest vertices.
 CANDIDATE_VERTICES = 5
+# A point is matched to a triangle facing within 60 degrees of its own normal when one is in
+# reach: the nearest surface is often the wrong side of a thin part, or the skin next to a
+# lid. 0.5 against 0 and 0.7 in bench/results/other_topology_targets.md.
+FACING_COSINE = 0.5
+# A landmark's pull against a surface point's (bench/results/other_topology_targets.md).
+LANDMARK_WEIGHT = 100.0
 # The source does not cover the target when more than UNCOVERED_SHARE of the target's vertices
 # lie farther than FAR of the target's size from the fitted source (two parts where the source
 # has one), or more than OVERHANG_SHARE of the fitted source's vertices lie that far from the
@@ -80,13 +94,52 @@ class Correspondence:
     seconds: float = 0.0
 
 
+Landmarks = Sequence[tuple[np.ndarray, np.ndarray]]
+
+
+def check_landmarks(landmarks, n_source: int, n_target: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``landmarks`` as a list of (source vertices, target vertices) index arrays, checked.
+
+    Raises
+    ------
+    ValueError
+        Naming the landmark that is not a pair of non-empty index sets of the two meshes.
+    """
+    out = []
+    for k, pair in enumerate(landmarks):
+        try:
+            source_ids, target_ids = pair
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"landmarks[{k}]: expected a pair (source vertices, target vertices)"
+            ) from None
+        ids = []
+        for side, value, n in (("source", source_ids, n_source), ("target", target_ids, n_target)):
+            a = np.atleast_1d(np.asarray(value))
+            if a.size == 0 or a.ndim != 1 or not np.issubdtype(a.dtype, np.integer):
+                raise ValueError(
+                    f"landmarks[{k}]: expected the {side} vertices as a non-empty 1-d array of "
+                    f"indices, got shape {a.shape} of {a.dtype}"
+                )
+            if a.min() < 0 or a.max() >= n:
+                raise ValueError(
+                    f"landmarks[{k}]: {side} vertex {int(a.max() if a.max() >= n else a.min())} "
+                    f"is not among the {side}'s {n} vertices"
+                )
+            ids.append(np.unique(a.astype(np.int64)))
+        out.append((ids[0], ids[1]))
+    return out
+
+
 def find_correspondence(
     source: np.ndarray,
     source_triangles: np.ndarray,
     target: np.ndarray,
     target_triangles: np.ndarray,
+    landmarks: Landmarks = (),
 ) -> Correspondence:
-    """The correspondence of ``target``'s vertices onto ``source``'s surface (module docstring).
+    """The correspondence of ``target``'s vertices onto ``source``'s surface (module docstring),
+    held at ``landmarks`` (checked pairs, :func:`check_landmarks`).
 
     Raises
     ------
@@ -94,8 +147,9 @@ def find_correspondence(
         When the fitted source does not cover the target (:data:`UNCOVERED_SHARE`,
         :data:`OVERHANG_SHARE`).
     """
-    fitted = fit_onto(source, source_triangles, target, target_triangles)
-    points, triangle, weights = closest_points(target, fitted, source_triangles)
+    fitted = fit_onto(source, source_triangles, target, target_triangles, landmarks)
+    target_normals = vertex_normals(target, target_triangles)
+    points, triangle, weights = closest_points(target, fitted, source_triangles, target_normals)
     size = float(np.linalg.norm(np.ptp(target, axis=0))) or 1.0
     distance = np.linalg.norm(points - target, axis=1) / size
     on_target, _, _ = closest_points(fitted, target, target_triangles)
@@ -122,11 +176,17 @@ def fit_onto(
     source_triangles: np.ndarray,
     target: np.ndarray,
     target_triangles: np.ndarray,
+    landmarks: Landmarks = (),
 ) -> np.ndarray:
     """The source's vertices moved onto the target's surface, keeping the source's detail
-    (steps 1 and 2 of the module docstring)."""
+    and pulled together at ``landmarks`` (steps 1 and 2 of the module docstring)."""
     spread = np.maximum(source.std(axis=0), 1e-300)
     moved = (source - source.mean(axis=0)) * (target.std(axis=0) / spread) + target.mean(axis=0)
+    if len(landmarks) >= 3:
+        # The surfaces alone cannot say how a symmetric part is turned: the landmarks can.
+        ends = [(moved[s].mean(axis=0), target[t].mean(axis=0)) for s, t in landmarks]
+        ours, theirs = (np.array(side) for side in zip(*ends, strict=True))
+        moved = fit_rigid(ours, theirs).apply(moved)
     n = len(source)
     laplacian = uniform_laplacian(n, source_triangles)
     detail_matrix = (laplacian.T @ laplacian).tocsc()
@@ -134,18 +194,43 @@ def fit_onto(
     back = n / len(target)  # both pulls weigh alike over the whole surface
     rows = np.repeat(np.arange(len(target)), 3)
     identity = sp.identity(n, format="csc")
+    target_normals = vertex_normals(target, target_triangles)
     for stiffness in STIFFNESS:
         for _ in range(FITS_PER_STIFFNESS):
-            pull, _, _ = closest_points(moved, target, target_triangles)
-            _, triangle, weights = closest_points(target, moved, source_triangles)
+            moved_normals = vertex_normals(moved, source_triangles)
+            pull, _, _ = closest_points(moved, target, target_triangles, moved_normals)
+            _, triangle, weights = closest_points(target, moved, source_triangles, target_normals)
             bind = sp.csr_matrix(
                 (weights.ravel(), (rows, source_triangles[triangle].ravel())), (len(target), n)
             )
             matrix = stiffness * detail_matrix + identity + back * (bind.T @ bind)
-            moved = FactorizedSPD(matrix.tocsc()).solve(
-                stiffness * detail + pull + back * (bind.T @ target)
-            )
+            right = stiffness * detail + pull + back * (bind.T @ target)
+            if landmarks:
+                held, at = _landmark_pulls(moved, target, landmarks)
+                marks = sp.csr_matrix(
+                    (np.ones(len(held)), (np.arange(len(held)), held)), (len(held), n)
+                )
+                matrix = matrix + LANDMARK_WEIGHT * (marks.T @ marks)
+                right = right + LANDMARK_WEIGHT * (marks.T @ at)
+            moved = FactorizedSPD(matrix.tocsc()).solve(right)
     return moved
+
+
+def _landmark_pulls(
+    moved: np.ndarray, target: np.ndarray, landmarks: Landmarks
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per landmark pull: the source vertex pulled and the target point it is pulled to. Each
+    source vertex of a set goes to the nearest target vertex of its pair, and each target
+    vertex of the set takes the nearest source vertex of it."""
+    held, at = [np.zeros(0, dtype=np.int64)], [np.zeros((0, 3))]
+    for source_ids, target_ids in landmarks:
+        _, nearest = cKDTree(target[target_ids]).query(moved[source_ids])
+        held += [source_ids]
+        at += [target[target_ids[nearest]]]
+        _, nearest = cKDTree(moved[source_ids]).query(target[target_ids])
+        held += [source_ids[nearest]]
+        at += [target[target_ids]]
+    return np.concatenate(held), np.concatenate(at)
 
 
 def uniform_laplacian(n: int, triangles: np.ndarray) -> sp.csr_matrix:
@@ -159,10 +244,17 @@ def uniform_laplacian(n: int, triangles: np.ndarray) -> sp.csr_matrix:
 
 
 def closest_points(
-    points: np.ndarray, vertices: np.ndarray, triangles: np.ndarray
+    points: np.ndarray,
+    vertices: np.ndarray,
+    triangles: np.ndarray,
+    normals: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each point: the closest point of the triangle mesh, its triangle and barycentric
-    weights (among the triangles around its :data:`CANDIDATE_VERTICES` nearest vertices)."""
+    weights (among the triangles around its :data:`CANDIDATE_VERTICES` nearest vertices).
+
+    With the points' unit ``normals`` (k, 3), the closest of the triangles facing within
+    :data:`FACING_COSINE` of the point's normal, where there is one among the candidates.
+    """
     n, m = len(vertices), len(triangles)
     corner_triangle = np.repeat(np.arange(m), 3)
     vertex_triangles = sp.csr_matrix(
@@ -180,6 +272,13 @@ def closest_points(
     closest, weights = closest_on_triangles(points[owner], vertices[triangles[tri]])
     gap = closest - points[owner]
     d = np.einsum("ij,ij->i", gap, gap)
+    if normals is not None and len(d):
+        corners = vertices[triangles[tri]]
+        facing = cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        length = np.linalg.norm(facing, axis=1)
+        cosine = np.einsum("ij,ij->i", facing, normals[owner]) / np.where(length > 0, length, 1)
+        # Every triangle facing away ranks behind every triangle facing the point.
+        d = d + (cosine < FACING_COSINE) * (float(d.max()) + 1.0)
     starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
     nearest = np.minimum.reduceat(d, starts)
     is_min = d == np.repeat(nearest, np.diff(np.r_[starts, len(d)]))

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from procedural_meshes import bend, tube
+from procedural_meshes import bend, bump, tube
 
 pytestmark = pytest.mark.blender
 
@@ -53,3 +53,79 @@ def test_with_other_topology_the_target_bends_as_the_source_does(api, scenes, tu
     for a, b in zip(here, there, strict=True):
         assert np.array_equal(a.local_positions, b.local_positions)
     assert np.array_equal(here[0].local_positions, result.astype(np.float32))
+
+
+def side(rest, angle):
+    """The vertices of the tube's side facing ``angle`` (a line along it)."""
+    apart = np.abs(np.angle(np.exp(1j * (np.arctan2(rest[:, 1], rest[:, 0]) - angle))))
+    radius = np.hypot(rest[:, 0], rest[:, 1])
+    return np.flatnonzero((apart < 0.2) & (radius > 0.4))
+
+
+@pytest.fixture
+def turned_tubes(scenes):
+    """A source tube with a bump key and a target tube of its own mesh turned a quarter about
+    its axis, with landmark groups saying which side is which (and a deform group on both)."""
+    rest, faces = tube(40, 24)
+    source = scenes.mesh_object("Limb", rest, faces.sizes, faces.indices)
+    scenes.add_shape_key(source, "Bump", bump(rest, 0.0))
+    other, other_faces = tube(31, 17)
+    other = other[:, [1, 0, 2]] * [-1.0, 1.0, 1.0]  # a quarter turn: +x becomes +y
+    target = scenes.mesh_object("Proxy", other, other_faces.sizes, other_faces.indices)
+    for name, angle in (("Front", 0.0), ("Left", np.pi / 2), ("Back", np.pi)):
+        for ob, shape, turn in ((source, rest, 0.0), (target, other, np.pi / 2)):
+            group = ob.vertex_groups.new(name=f"Landmark{name}")
+            group.add(side(shape, angle + turn).tolist(), 1.0, "REPLACE")
+    for ob in (source, target):
+        ob.vertex_groups.new(name="jaw").add([0, 1], 1.0, "REPLACE")
+    return source, target
+
+
+def test_landmark_groups_on_both_meshes_turn_the_transfer_onto_the_side_they_name(
+    api, scenes, turned_tubes
+):
+    source, target = turned_tubes
+    assert api.landmark_groups(source, target) == ["LandmarkBack", "LandmarkFront", "LandmarkLeft"]
+    api.transfer_shape_key(source, "Bump", target, other_topology=True)
+    rest = scenes.positions(target)
+    moved = np.linalg.norm(scenes.key_positions(target, "Bump") - rest, axis=1)
+    peak = rest[np.argmax(moved)]
+    assert peak[1] > 0.45 and abs(peak[0]) < 0.1  # the target's +y side, as the groups say
+    # Without the groups the surfaces, the same, put the bump on the source's own side.
+    for name in api.landmark_groups(source, target):
+        target.vertex_groups.remove(target.vertex_groups[name])
+    api.transfer_shape_key(source, "Bump", target, other_topology=True, replace=True)
+    moved = np.linalg.norm(scenes.key_positions(target, "Bump") - rest, axis=1)
+    assert rest[np.argmax(moved)][0] > 0.45
+
+
+def test_an_empty_landmark_group_is_refused_by_name_and_nothing_is_written(api, turned_tubes):
+    source, target = turned_tubes
+    target.vertex_groups["LandmarkLeft"].remove(list(range(len(target.data.vertices))))
+    with pytest.raises(api.MissingInputError, match="'LandmarkLeft' has no vertices on 'Proxy'"):
+        api.transfer_shape_key(source, "Bump", target, other_topology=True)
+    assert target.data.shape_keys is None
+
+
+def test_the_panel_says_a_target_has_its_own_topology_and_names_its_landmarks(scenes, turned_tubes):
+    from types import SimpleNamespace
+    from unittest.mock import MagicMock
+
+    bpy = scenes.bpy
+    source, target = turned_tubes
+    settings = bpy.context.scene.stretch_transfer
+    settings.source, settings.target = source, target
+
+    def labels() -> list[str]:
+        layout = MagicMock()
+        bpy.types.VIEW3D_PT_stretch_transfer_options.draw(
+            SimpleNamespace(layout=layout), bpy.context
+        )
+        return [kw.get("text", "") for name, _, kw in layout.mock_calls if name.endswith("label")]
+
+    assert not any("Own topology" in text for text in labels())  # Other Topology off
+    settings.other_topology = True
+    assert (
+        "Own topology, bound from geometry. Landmarks: LandmarkBack, LandmarkFront, LandmarkLeft"
+        in labels()
+    )

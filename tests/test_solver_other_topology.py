@@ -3,7 +3,7 @@
 
 import numpy as np
 import pytest
-from procedural_meshes import bend, tube
+from procedural_meshes import bend, bump, tube
 
 from solver import Polygons, Transfer, transfer
 from solver.surface_correspondence import closest_on_triangles
@@ -65,6 +65,60 @@ def test_source_shapes_keep_the_sources_vertex_count():
     t = Transfer(source, target, faces, target_faces=target_faces)
     with pytest.raises(ValueError, match=rf"expected shape \({len(source)}, 3\)"):
         t.solve(target)
+
+
+def turned_tubes():
+    """A source tube and a target tube of its own mesh, turned a quarter about its axis: the
+    same surface, so only landmarks can say that the target's +y side is the source's +x."""
+    source, faces = tube(40, 24)
+    target, target_faces = tube(31, 17)
+    quarter = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    target = target @ quarter.T
+    marks = []
+    for z in (0.5, 2.0, 3.5):
+        for angle in (0.0, np.pi / 2):
+            point = np.array([0.5 * np.cos(angle), 0.5 * np.sin(angle), z])
+            on_source = np.argmin(np.linalg.norm(source - point, axis=1))
+            on_target = np.argmin(np.linalg.norm(target - quarter @ point, axis=1))
+            marks.append(([on_source], [on_target]))
+    return source, faces, target, target_faces, marks
+
+
+def test_landmarks_say_how_a_target_the_surfaces_cannot_tell_apart_is_turned():
+    source, faces, target, target_faces, marks = turned_tubes()
+    deformed = bump(source, 0.0)
+    reference = bump(target, np.pi / 2)  # the bump on the side the landmarks name
+    plain = transfer(source, deformed, target, faces, target_faces=target_faces)
+    marked = transfer(source, deformed, target, faces, target_faces=target_faces, landmarks=marks)
+    assert relative_error(plain, reference, target) > 1.0  # geometry alone: the source's side
+    assert relative_error(marked, reference, target) < 0.3
+    peak = target[np.argmax(np.linalg.norm(marked - target, axis=1))]
+    assert peak[1] > 0.45 and abs(peak[0]) < 0.1
+
+
+@pytest.mark.parametrize(
+    ("landmarks", "target_faces", "message"),
+    [
+        ([([0], [1])], None, "need target_faces"),
+        ([([0], [10_000])], True, r"landmarks\[0\]: target vertex 10000 is not among"),
+        ([([0], [1]), ([], [2])], True, r"landmarks\[1\]: expected the source vertices"),
+        ([(0, 1, 2)], True, r"landmarks\[0\]: expected a pair"),
+        ([([0.5], [1])], True, r"landmarks\[0\]: expected the source vertices"),
+    ],
+)
+def test_landmarks_that_are_not_index_pairs_of_the_two_meshes_are_refused(
+    landmarks, target_faces, message
+):
+    source, faces = tube(20, 12)
+    target, own_faces = tube(15, 10)
+    with pytest.raises(ValueError, match=message):
+        Transfer(
+            source,
+            target if target_faces else source,
+            faces,
+            target_faces=own_faces if target_faces else None,
+            landmarks=landmarks,
+        )
 
 
 def test_the_closest_point_of_a_triangle_is_in_each_of_its_regions():

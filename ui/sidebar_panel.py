@@ -133,6 +133,9 @@ class VIEW3D_PT_stretch_transfer_options(_SidebarTab, bpy.types.Panel):
         layout.prop(settings, "replace")
         layout.prop(settings, "accept_unconverged")
         layout.prop(settings, "other_topology")
+        note = settings.topology_note(context)
+        if note:
+            layout.label(text=note, icon="MOD_MESHDEFORM")
 
 
 class VIEW3D_PT_stretch_transfer_keys(_SidebarTab, bpy.types.Panel):
