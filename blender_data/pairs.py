@@ -11,6 +11,7 @@ Nothing here writes to Blender.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from dataclasses import dataclass, field
 
@@ -18,7 +19,8 @@ import bpy
 import numpy as np
 
 from ..solver import Transfer, TransferResult
-from . import mesh_arrays, mesh_checks, solver_bridge
+from ..solver.surface_correspondence import Correspondence
+from . import kept_bindings, mesh_arrays, mesh_checks, solver_bridge
 from .errors import (
     BadOptionError,
     MismatchError,
@@ -57,12 +59,22 @@ class Pair:
     target_state: bytes = b""  # mesh_arrays.shape_fingerprint of the target as it was read
     # The target's own polygons and landmarks when its topology is not the source's.
     target_topology: solver_bridge.TargetTopology | None = None
+    # The binding a solve of this pair found (a target of its own topology with none kept),
+    # for the writer to keep with the target.
+    found_correspondence: Correspondence | None = field(default=None, repr=False)
     _transfer: Transfer | None = field(default=None, repr=False)
     _setting_up: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     @property
     def n_vertices(self) -> int:
         return len(self.source_rest)
+
+    def binding_to_keep(self) -> tuple[str, Correspondence] | None:
+        """(digest, correspondence) of a binding found for this pair and not kept yet."""
+        topology = self.target_topology
+        if topology is None or topology.kept is not None or self.found_correspondence is None:
+            return None
+        return topology.digest, self.found_correspondence
 
     @property
     def pair_name(self) -> str:
@@ -221,6 +233,9 @@ def prepare_pair(source: bpy.types.Object, target, recipe: KeyRecipe) -> Pair:
     topology = None
     if target_polygons is not None:
         topology = solver_bridge.TargetTopology(target_polygons, read_landmarks(source, target))
+        digest = solver_bridge.binding_digest(source_rest, target_rest, polygons, topology)
+        kept = kept_bindings.read_binding(target, digest, len(source_rest))
+        topology = dataclasses.replace(topology, kept=kept, digest=digest)
     return Pair(
         source,
         target,

@@ -76,8 +76,9 @@ class _Solves:
 
 
 def solve_job(job: SolveJob, transfer: Transfer | RemoteTransfer) -> TransferResult:
-    """One job's solve on ``transfer`` (the pair's, a sibling, or one in a solve process)."""
-    return solver_bridge.solve(
+    """One job's solve on ``transfer`` (the pair's, a sibling, or one in a solve process);
+    a binding it found is noted on the pair, for the writer to keep with the target."""
+    result = solver_bridge.solve(
         transfer,
         job.deformed_world,
         job.recipe.options,
@@ -86,6 +87,9 @@ def solve_job(job: SolveJob, transfer: Transfer | RemoteTransfer) -> TransferRes
         target_name=job.pair.target_name,
         key_name=job.key_name,
     )
+    if transfer.correspondence is not None and job.pair.found_correspondence is None:
+        job.pair.found_correspondence = transfer.correspondence
+    return result
 
 
 class RunningSolves(_Solves):

@@ -17,7 +17,16 @@ import bpy
 import numpy as np
 
 from ..solver import TransferInfo
-from . import key_drivers, key_records, mesh_checks, pairs, parallel_solves, shape_key_writer
+from ..solver.surface_correspondence import Correspondence
+from . import (
+    kept_bindings,
+    key_drivers,
+    key_records,
+    mesh_checks,
+    pairs,
+    parallel_solves,
+    shape_key_writer,
+)
 from .errors import MissingInputError, require
 from .key_records import KeyRecipe
 from .options import TransferOptions
@@ -67,6 +76,8 @@ class PendingShapeKey:
     warnings: list[str] = field(default_factory=list)
     move_slider: bool = True  # set the record's Ratio slider to the solved ratio
     target_state: bytes = b""  # the target's shape fingerprint when it was solved
+    # A target of its own topology: its binding to the source, to keep with it (digest, binding).
+    binding: tuple[str, Correspondence] | None = None
 
 
 # -- computing (nothing is written) ------------------------------------------------------------
@@ -192,6 +203,7 @@ def finish(plans: Sequence[KeyPlan], results: Sequence) -> list[PendingShapeKey]
                 local_positions=pairs.to_local(job.pair, result),
                 info=result.info,
                 warnings=plan.pending.warnings + list(result.info.warnings),
+                binding=job.pair.binding_to_keep(),
             )
         )
     return out
@@ -424,5 +436,8 @@ def _write_target(target: bpy.types.Object, items: list[PendingShapeKey]) -> lis
             target, key.name, item.recipe, "; ".join(item.warnings), item.move_slider
         )
         outcomes.append(TransferOutcome(key, item.info, target, list(item.warnings)))
+    binding = next((item.binding for item in items if item.binding is not None), None)
+    if binding is not None:
+        kept_bindings.keep_binding(target, *binding)
     shape_key_writer.tag_changed(target)
     return outcomes

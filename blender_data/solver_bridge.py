@@ -25,10 +25,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..solver import Polygons, Transfer, TransferResult
+from ..solver import Polygons, Transfer, TransferResult, surface_correspondence
 from ..solver.lru_cache import LRUCache
 from ..solver.solve_processes import WorkerError
-from ..solver.surface_correspondence import UncoveredTargetError
+from ..solver.surface_correspondence import Correspondence, UncoveredTargetError
 from .errors import BadOptionError, MismatchError, NotConvergedError, StretchTransferError
 from .options import QUALITY_PRESETS, TransferOptions
 
@@ -46,14 +46,29 @@ CACHE_VERTICES = 300_000
 
 @dataclass(frozen=True)
 class TargetTopology:
-    """A target of its own topology: its polygons, and the landmarks that tie it to the
-    source (pairs of source and target vertex indices, one pair per landmark vertex group)."""
+    """A target of its own topology: its polygons, the landmarks that tie it to the source
+    (pairs of source and target vertex indices, one pair per landmark vertex group), and the
+    binding kept with it (kept_bindings.py) when its ``digest`` still matches."""
 
     polygons: tuple[np.ndarray, np.ndarray]
     landmarks: tuple[tuple[np.ndarray, np.ndarray], ...] = ()
+    kept: Correspondence | None = None
+    digest: str = ""
 
     def digest_parts(self) -> tuple:
         return (*self.polygons, *(ids for pair in self.landmarks for ids in pair))
+
+
+def binding_digest(
+    source_rest: np.ndarray,
+    target_rest: np.ndarray,
+    polygons: tuple[np.ndarray, np.ndarray],
+    topology: TargetTopology,
+) -> str:
+    """What a target's binding to the source depends on: both rest shapes (world space), both
+    meshes' faces, the landmarks and how the correspondence is found."""
+    parts = (source_rest, target_rest, *polygons, *topology.digest_parts())
+    return _digest(*parts, f"correspondence {surface_correspondence.VERSION}").hex()
 
 
 def transfer_kwargs(options: TransferOptions) -> dict:
@@ -79,7 +94,9 @@ def transfer_arguments(
     kwargs = transfer_kwargs(options)
     if target_topology is not None:
         kwargs["target_faces"] = Polygons(*target_topology.polygons)
-        if target_topology.landmarks:
+        if target_topology.kept is not None:
+            kwargs["correspondence"] = target_topology.kept
+        elif target_topology.landmarks:
             kwargs["landmarks"] = list(target_topology.landmarks)
     return (source_rest, target_rest, Polygons(*polygons)), kwargs
 

@@ -300,6 +300,7 @@ def _figures(info) -> dict:
         "converged": info.converged,
         "warm_started": info.warm_started,
         "mirrored": info.mirrored,
+        **({"correspondence": info.correspondence} if info.correspondence else {}),
     }
 
 

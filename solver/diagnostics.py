@@ -48,6 +48,9 @@ class TransferInfo:
     much of the target was found turned from the source's rest, and by how much at most.
     ``mirrored`` says that the target is a mirror image of the source (inside out under their
     shared faces), so the result is the mirror image of the transfer onto its reflection.
+    ``correspondence`` is set for a target of its own topology: how far its vertices lie from
+    the source fitted onto it (``median_distance``, ``largest_distance``, shares of its size)
+    and the share of its triangles folded there (``folded_share``: flat or turned over).
     """
 
     method: str
@@ -82,6 +85,7 @@ class TransferInfo:
     loose_vertices: int = 0
     parts: int = 1
     mirrored: bool = False
+    correspondence: dict[str, float] = field(default_factory=dict)
     springs: dict[str, int] = field(default_factory=dict)
     zero_length_springs: int = 0
     degenerate_polygons: int = 0

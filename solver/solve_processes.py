@@ -85,7 +85,8 @@ def serve() -> None:
 
     ``("setup", pair, args, kwargs)`` makes a ``Transfer(*args, **kwargs)`` for ``pair``
     (answered only if it fails); ``("solve", job, pair, args, kwargs)`` answers
-    ``("result", job, TransferResult)`` or ``("error", job, error, where)``: the solver's own
+    ``("result", job, TransferResult, correspondence)`` (the pair's ``correspondence`` with its
+    first result only, else None) or ``("error", job, error, where)``: the solver's own
     ``ValueError`` (or subclass) or ``FloatingPointError`` itself, or, for anything else, a
     :class:`WorkerError` with the traceback.
     """
@@ -97,6 +98,7 @@ def serve() -> None:
     sys.stdout = sys.stderr  # nothing printed may land among the answers
     caller = read_message(requests, WORKER_PACKAGE)  # the caller's package name
     transfers: dict[Any, Transfer | BaseException] = {}
+    answered: set[Any] = set()  # pairs whose correspondence the caller has
     while True:
         try:
             request = read_message(requests, caller)
@@ -114,7 +116,10 @@ def serve() -> None:
         try:
             if isinstance(transfer, BaseException):
                 raise transfer
-            answer = ("result", job, transfer.solve(*args, **kwargs))
+            result = transfer.solve(*args, **kwargs)
+            correspondence = None if pair in answered else transfer.correspondence
+            answered.add(pair)
+            answer = ("result", job, result, correspondence)
         except (ValueError, FloatingPointError) as error:
             answer = ("error", job, error, "")
         except Exception as error:
@@ -167,6 +172,8 @@ class SolveProcess:
                 code = self._process.poll()
                 raise WorkerError(f"a solve process ended (exit code {code})") from error
         if answer[0] == "result":
+            if answer[3] is not None:
+                remote.correspondence = answer[3]
             return answer[2]
         _, _, error, where = answer
         if where:
@@ -192,6 +199,9 @@ class RemoteTransfer:
 
     def __init__(self, process: SolveProcess, pair: Any, args: tuple, kwargs: dict) -> None:
         self.process, self.pair, self.args, self.kwargs = process, pair, args, kwargs
+        # The worker's ``Transfer.correspondence``, once a solve has answered (None before,
+        # and for a target of the source's own topology).
+        self.correspondence = None
 
     def solve(self, *args: Any, **kwargs: Any) -> Any:
         """:meth:`Transfer.solve <solver.Transfer.solve>` in the worker."""

@@ -49,7 +49,12 @@ from .mesh_topology import polygon_mesh
 from .prepared_shapes import PreparedShape, SourceShape
 from .rigid_alignment import is_mirror_image
 from .solve_stages import keep_stage_answer, minimize_stage
-from .surface_correspondence import Correspondence, check_landmarks, find_correspondence
+from .surface_correspondence import (
+    Correspondence,
+    check_correspondence,
+    check_landmarks,
+    find_correspondence,
+)
 from .target_setup import TargetSetup
 from .transfer_options import TransferOptions
 
@@ -146,6 +151,10 @@ class Transfer:
         With ``target_faces``: features the correspondence must keep together, each a pair of
         index arrays (one vertex each for a point; a loop or a patch each for a rim or an
         area). :mod:`solver.surface_correspondence` says how they pull.
+    correspondence : Correspondence, optional
+        With ``target_faces``: the ``correspondence`` of an earlier ``Transfer`` of the same
+        rest shapes, faces and landmarks, used instead of finding it again (a binding kept
+        with the target). It is checked against both meshes, not against how it was found.
 
     Raises
     ------
@@ -176,6 +185,7 @@ class Transfer:
         *,
         target_faces=None,
         landmarks=None,
+        correspondence: Correspondence | None = None,
         bending: bool = TransferOptions.bending,
         internal: bool = TransferOptions.internal,
         regularization: float = TransferOptions.regularization,
@@ -206,13 +216,22 @@ class Transfer:
                     "need target_faces"
                 )
             landmarks = check_landmarks(landmarks, len(source_rest), len(target_rest))
+        if correspondence is not None:
+            if target_faces is None:
+                raise ValueError(
+                    "correspondence: it binds a target of another topology, so it "
+                    "needs target_faces"
+                )
+            check_correspondence(correspondence, len(source_rest), len(target_rest))
         if target_faces is not None:
             source_triangles = polygon_mesh(faces, len(source_rest)).triangles
             target_mesh = polygon_mesh(target_faces, len(target_rest))
             same = len(target_rest) == len(source_rest) and np.array_equal(
                 target_mesh.triangles, source_triangles
             )
-            if not same:
+            if not same and correspondence is not None:
+                self.correspondence = correspondence
+            elif not same:
                 found = time.perf_counter()
                 self.correspondence = find_correspondence(
                     source_rest,
@@ -222,6 +241,7 @@ class Transfer:
                     landmarks or (),
                 )
                 self.correspondence.seconds = time.perf_counter() - found
+            if not same:
                 source_rest = self.correspondence.binding.read(source_rest)
                 faces = target_faces
         # A mirror image of the source (inside out under their shared faces) is solved as the
@@ -467,6 +487,12 @@ class Transfer:
             positions = positions * MIRROR
             guess = None if guess is None else guess * MIRROR
         if self.correspondence is not None:
+            distance = self.correspondence.distance
+            info.correspondence = {
+                "median_distance": float(np.median(distance)) if len(distance) else 0.0,
+                "largest_distance": float(distance.max()) if len(distance) else 0.0,
+                "folded_share": self.correspondence.folded_share,
+            }
             info.warnings.append(
                 "the target has its own topology: its vertices were bound to the source's "
                 f"surface from geometry ({self.correspondence.folded_share:.1%} of its "

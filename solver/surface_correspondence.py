@@ -96,6 +96,40 @@ class Correspondence:
 
 Landmarks = Sequence[tuple[np.ndarray, np.ndarray]]
 
+# The binding a pair gets: raise it when what this module finds for the same inputs changes,
+# so that bindings kept with earlier results (in .blend files) are found again.
+VERSION = 1
+
+
+def check_correspondence(correspondence, n_source: int, n_target: int) -> None:
+    """Raise a ``ValueError`` unless ``correspondence`` binds ``n_target`` vertices to a
+    source of ``n_source``."""
+    if not isinstance(correspondence, Correspondence):
+        raise ValueError(
+            f"correspondence: expected a Correspondence, got {type(correspondence).__name__}"
+        )
+    binding = correspondence.binding
+    for name, array, shape in (
+        ("binding.corners", binding.corners, (n_target, 3)),
+        ("binding.weights", binding.weights, (n_target, 3)),
+        ("distance", correspondence.distance, (n_target,)),
+    ):
+        if np.shape(array) != shape:
+            raise ValueError(
+                f"correspondence.{name}: expected shape {shape}, got {np.shape(array)}"
+            )
+    corners = binding.corners
+    if (
+        not np.issubdtype(corners.dtype, np.integer)
+        or corners.min() < 0
+        or (corners.max() >= n_source)
+    ):
+        raise ValueError(
+            f"correspondence.binding.corners: expected indices of the source's {n_source} vertices"
+        )
+    if not np.all(np.isfinite(binding.weights)):
+        raise ValueError("correspondence.binding.weights: expected finite weights")
+
 
 def check_landmarks(landmarks, n_source: int, n_target: int) -> list[tuple[np.ndarray, np.ndarray]]:
     """``landmarks`` as a list of (source vertices, target vertices) index arrays, checked.

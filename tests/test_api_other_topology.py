@@ -129,3 +129,43 @@ def test_the_panel_says_a_target_has_its_own_topology_and_names_its_landmarks(sc
         "Own topology, bound from geometry. Landmarks: LandmarkBack, LandmarkFront, LandmarkLeft"
         in labels()
     )
+
+
+def test_the_binding_is_kept_with_the_target_and_found_again_only_when_its_inputs_change(
+    api, extension, scenes, tubes
+):
+    name = extension.blender_data.kept_bindings.BINDING_PROPERTY
+    source, target = tubes
+    api.transfer_shape_key(source, "Bend", target, other_topology=True)
+    first = scenes.key_positions(target, "Bend")
+    digest = target[name]["digest"]
+    assert len(target[name]["corners"]) == 3 * len(target.data.vertices)
+    # Without the session's cached setup (a reopened file) it is read back: the same key.
+    api.clear_cache()
+    api.transfer_shape_key(source, "Bend", target, other_topology=True, replace=True)
+    assert np.array_equal(scenes.key_positions(target, "Bend"), first)
+    # It is what the transfer uses: a kept binding naming other points gives another key.
+    weights = np.array(target[name]["weights"]).reshape(-1, 3)
+    target[name]["weights"] = weights[:, ::-1].ravel().tolist()
+    api.clear_cache()
+    api.transfer_shape_key(source, "Bend", target, other_topology=True, replace=True)
+    assert not np.array_equal(scenes.key_positions(target, "Bend"), first)
+    # A kept binding that cannot be one (its corners off the source) is found again.
+    corners = np.array(target[name]["corners"])
+    target[name]["corners"] = (corners + len(source.data.vertices)).tolist()
+    api.clear_cache()
+    api.transfer_shape_key(source, "Bend", target, other_topology=True, replace=True)
+    assert np.array_equal(scenes.key_positions(target, "Bend"), first)
+    assert np.array_equal(np.array(target[name]["corners"]), corners)
+    # The target moved: its binding is found again and kept under another digest.
+    target.location.x += 0.25
+    scenes.bpy.context.view_layer.update()
+    api.clear_cache()
+    api.transfer_shape_key(source, "Bend", target, other_topology=True, replace=True)
+    assert target[name]["digest"] != digest
+    # Solved on a solve process (as batch.py solves), the worker's binding is kept too.
+    del target[name]
+    api.clear_cache()
+    plan = api.plan_all_shape_keys(source, [target], other_topology=True, replace=True)
+    api.write_shape_keys(plan.solve(workers=2, processes=True))
+    assert len(target[name]["corners"]) == 3 * len(target.data.vertices)

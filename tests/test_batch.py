@@ -220,7 +220,11 @@ def test_other_topology_puts_a_key_on_a_target_of_its_own_mesh(bpy_module, scene
                         "--report", report))  # fmt: skip
     [key] = json.loads(report.read_text())["targets"][0]["keys"]
     assert any("its own topology" in warning for warning in key["warnings"])
+    quality = key["correspondence"]  # how well the target was bound to the source
+    assert 0 <= quality["median_distance"] < 0.01 and quality["largest_distance"] < 0.05
+    assert 0 <= quality["folded_share"] < 0.05
     target = open_blend(bpy_module, out)["HeroRemeshed"]
+    assert target["stretch_transfer_binding"]["digest"]  # kept with it, for the next run
     import blender_scenes
 
     rest = blender_scenes.positions(target)

@@ -35,6 +35,15 @@ def test_a_target_of_another_topology_bends_as_the_source_does():
     assert np.abs(result[still] - target[still]).max() < 1e-9
     assert t.correspondence.folded_share < 0.01
     assert np.median(t.correspondence.distance) < 0.01
+    quality = t.solve(deformed).info.correspondence  # what a report holds
+    assert quality["median_distance"] == np.median(t.correspondence.distance)
+    assert quality["largest_distance"] == t.correspondence.distance.max()
+    assert quality["folded_share"] == t.correspondence.folded_share
+    assert transfer_info_of_same_topology(source, faces).correspondence == {}
+
+
+def transfer_info_of_same_topology(source, faces):
+    return Transfer(source, source * 1.1, faces).solve(source).info
 
 
 def test_faces_equal_to_the_sources_take_the_same_topology_path_bitwise():
@@ -119,6 +128,26 @@ def test_landmarks_that_are_not_index_pairs_of_the_two_meshes_are_refused(
             target_faces=own_faces if target_faces else None,
             landmarks=landmarks,
         )
+
+
+def test_a_kept_correspondence_gives_the_same_answers_without_finding_it_again():
+    source, faces = tube(40, 24)
+    target, target_faces = tube(31, 17, profile=thicker)
+    deformed = bend(source, np.radians(70), 1.5, 2.5)
+    found = Transfer(source, target, faces, target_faces=target_faces)
+    kept = Transfer(
+        source, target, faces, target_faces=target_faces, correspondence=found.correspondence
+    )
+    assert kept.correspondence is found.correspondence
+    assert kept.setup_seconds < found.correspondence.seconds  # not searched again
+    assert np.array_equal(kept.solve(deformed).positions, found.solve(deformed).positions)
+    other, other_faces = tube(15, 10)
+    with pytest.raises(ValueError, match=r"correspondence.binding.corners: expected shape"):
+        Transfer(
+            source, other, faces, target_faces=other_faces, correspondence=found.correspondence
+        )
+    with pytest.raises(ValueError, match="needs target_faces"):
+        Transfer(source, source, faces, correspondence=found.correspondence)
 
 
 def test_the_closest_point_of_a_triangle_is_in_each_of_its_regions():
