@@ -29,7 +29,8 @@ from typing import TYPE_CHECKING
 import bpy
 import numpy as np
 
-from . import mesh_arrays, mesh_checks, pairs, point_cache, shape_key_writer
+from ..solver.surface_correspondence import Correspondence
+from . import kept_bindings, mesh_arrays, mesh_checks, pairs, point_cache, shape_key_writer
 from .errors import BadOptionError, CannotWriteError, require
 from .options import TransferOptions
 from .shape_key_writer import KeySettings
@@ -92,6 +93,8 @@ class PendingAnimation:
     replace: bool = False
     warnings: list[str] = field(default_factory=list)
     target_state: bytes = b""  # the target's shape fingerprint when it was solved
+    # A target of its own topology: its binding to the source, to keep with it (digest, binding).
+    binding: tuple[str, Correspondence] | None = None
 
     @property
     def cache_path(self) -> Path | None:
@@ -231,6 +234,7 @@ def compute_animation(
         progress=progress,
     )
     pending.target_state = pair.target_state
+    pending.binding = pair.binding_to_keep()
     return pending
 
 
@@ -362,6 +366,8 @@ def commit_animation(pending: PendingAnimation, move_cache: bool = True) -> Anim
             mask_group=pending.mask_group,
             replace=pending.replace,
         )
+    if pending.binding is not None:
+        kept_bindings.keep_binding(target, *pending.binding)
     shape_key_writer.tag_changed(target)
     return outcome
 

@@ -72,9 +72,12 @@ class Pair:
     def binding_to_keep(self) -> tuple[str, Correspondence] | None:
         """(digest, correspondence) of a binding found for this pair and not kept yet."""
         topology = self.target_topology
-        if topology is None or topology.kept is not None or self.found_correspondence is None:
+        found = self.found_correspondence
+        if found is None and self._transfer is not None:  # solved here, on the pair itself
+            found = self._transfer.correspondence
+        if topology is None or topology.kept is not None or found is None:
             return None
-        return topology.digest, self.found_correspondence
+        return topology.digest, found
 
     @property
     def pair_name(self) -> str:

@@ -163,20 +163,19 @@ class GradientOperator:
         """Right side ``G^T A D`` for per-triangle target Jacobians ``J_t`` (t_valid, 3, 3).
 
         Row ``k`` of ``J_t`` is the wanted gradient of coordinate ``k``, kept in the plane;
-        ``weights`` and ``rows`` as for :meth:`laplacian_blocks`. Each corner gets its hat
-        gradient against the wanted gradients; the hat gradients lie in the triangle's plane,
-        so projecting the wanted gradients onto it first changes nothing.
+        ``weights`` and ``rows`` as for :meth:`laplacian_blocks`, and with ``rows`` the
+        Jacobians may be given for those rows only (``(len(rows), 3, 3)``: a solve over a few
+        triangles need not gather the rest). Each corner gets its hat gradient against the
+        wanted gradients; the hat gradients lie in the triangle's plane, so projecting the
+        wanted gradients onto it first changes nothing.
         """
-        area = self.area if weights is None else self.area * weights
         if rows is None:
+            area = self.area if weights is None else self.area * weights
             wanted = np.transpose(target_jacobians, (0, 2, 1)) * area[:, None, None]
             return self.matrix.T @ wanted.reshape(-1, 3)
-        g, corners, jac, area = (
-            self.hat_gradients[rows],
-            self.corners[rows],
-            target_jacobians[rows],
-            area[rows],
-        )
+        area = self.area[rows] if weights is None else self.area[rows] * weights[rows]
+        jac = target_jacobians if len(target_jacobians) == len(rows) else target_jacobians[rows]
+        g, corners = self.hat_gradients[rows], self.corners[rows]
         per_corner = (g @ np.transpose(jac, (0, 2, 1))) * area[:, None, None]
         n = self.matrix.shape[1]
         flat = per_corner.reshape(-1, 3)

@@ -446,9 +446,8 @@ class TargetSetup:
         unit = self.regularization_unit
         linear = None
         if unit > 0 and len(rows):
-            linear = unit * self.gradient.divergence(
-                shape.jacobians[self.gradient.triangle_index], region.weights, rows
-            )
+            gathered = shape.jacobians[self.gradient.triangle_index[rows]]
+            linear = unit * self.gradient.divergence(gathered, region.weights, rows)
         return SpringEnergy(layout, rest, stiffness, unit, linear, center=center)
 
     def inverted(

@@ -169,3 +169,24 @@ def test_the_binding_is_kept_with_the_target_and_found_again_only_when_its_input
     plan = api.plan_all_shape_keys(source, [target], other_topology=True, replace=True)
     api.write_shape_keys(plan.solve(workers=2, processes=True))
     assert len(target[name]["corners"]) == 3 * len(target.data.vertices)
+
+
+def test_an_animation_onto_a_target_of_its_own_mesh_bends_frame_by_frame(api, scenes, tubes):
+    source, target = tubes
+    key = source.data.shape_keys.key_blocks["Bend"]
+    for frame, value in ((1, 0.0), (3, 1.0)):
+        key.value = value
+        key.keyframe_insert("value", frame=frame)
+    outcome = api.transfer_animation(
+        source, target, (1, 3), as_shape_keys=True, other_topology=True
+    )
+    assert [k.name for k in outcome.keys] == [f"Limb frame {f}" for f in (1, 2, 3)]
+    rest = scenes.positions(target)
+    last = scenes.key_positions(target, "Limb frame 3")
+    assert len(last) == len(target.data.vertices)
+    reference = bend(rest, np.radians(70), 1.5, 2.5)  # the Bend key at its full value
+    error = np.sqrt(np.mean(np.sum((last - reference) ** 2, axis=1)))
+    motion = np.sqrt(np.mean(np.sum((reference - rest) ** 2, axis=1)))
+    assert error / motion < 0.05
+    assert np.abs(scenes.key_positions(target, "Limb frame 1") - rest).max() < 1e-5
+    assert "stretch_transfer_binding" in target.keys()  # kept for the next transfer
