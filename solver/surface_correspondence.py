@@ -49,6 +49,10 @@ CANDIDATE_VERTICES = 5
 # reach: the nearest surface is often the wrong side of a thin part, or the skin next to a
 # lid. 0.5 against 0 and 0.7 in bench/results/other_topology_targets.md.
 FACING_COSINE = 0.5
+# How much a difference of surface_bend weighs in closest points, in mean edges per unit: a
+# lid's rim is matched to a rim, not to the flat skin next to it (0.5, 1 and 1.5 measured,
+# docs/benchmarks.md).
+BEND_WEIGHT = 1.0
 # A landmark's pull against a surface point's (bench/results/other_topology_targets.md).
 LANDMARK_WEIGHT = 100.0
 # The source does not cover the target when more than UNCOVERED_SHARE of the target's vertices
@@ -229,11 +233,26 @@ def fit_onto(
     rows = np.repeat(np.arange(len(target)), 3)
     identity = sp.identity(n, format="csc")
     target_normals = vertex_normals(target, target_triangles)
+    to_target = to_source = None
+    weight = _bend_weight(source, source_triangles, target, target_triangles, landmarks)
+    if weight > 0:
+        # How each surface bends, at rest: what the fit matches besides position. Both in
+        # units of the target's typical bend, within 4 of them: a few sharp tips must not
+        # decide.
+        source_bend = surface_bend(source, source_triangles)
+        target_bend = surface_bend(target, target_triangles)
+        typical = float(np.median(np.abs(target_bend))) or 1.0
+        source_bend = np.clip(source_bend / typical, -4.0, 4.0)
+        target_bend = np.clip(target_bend / typical, -4.0, 4.0)
+        to_target = (source_bend, target_bend, weight)
+        to_source = (target_bend, source_bend, weight)
     for stiffness in STIFFNESS:
         for _ in range(FITS_PER_STIFFNESS):
             moved_normals = vertex_normals(moved, source_triangles)
-            pull, _, _ = closest_points(moved, target, target_triangles, moved_normals)
-            _, triangle, weights = closest_points(target, moved, source_triangles, target_normals)
+            pull, _, _ = closest_points(moved, target, target_triangles, moved_normals, to_target)
+            _, triangle, weights = closest_points(
+                target, moved, source_triangles, target_normals, to_source
+            )
             bind = sp.csr_matrix(
                 (weights.ravel(), (rows, source_triangles[triangle].ravel())), (len(target), n)
             )
@@ -248,6 +267,49 @@ def fit_onto(
                 right = right + LANDMARK_WEIGHT * (marks.T @ at)
             moved = FactorizedSPD(matrix.tocsc()).solve(right)
     return moved
+
+
+def _bend_weight(
+    source: np.ndarray,
+    source_triangles: np.ndarray,
+    target: np.ndarray,
+    target_triangles: np.ndarray,
+    landmarks: Landmarks,
+) -> float:
+    """The length a unit of bend difference counts as in the fit's closest points: BEND_WEIGHT
+    mean edges of the target, less as the two meshes' resolutions part (a bend measured over
+    long edges is not the one over short edges), and none with landmarks, which say where
+    the features are (both at once pull a lid two ways)."""
+    if landmarks:
+        return 0.0
+
+    def mean_edge(vertices: np.ndarray, triangles: np.ndarray) -> float:
+        first = vertices[triangles[:, 1]] - vertices[triangles[:, 0]]
+        return float(np.mean(np.linalg.norm(first, axis=1))) if len(first) else 0.0
+
+    ours, theirs = mean_edge(source, source_triangles), mean_edge(target, target_triangles)
+    if min(ours, theirs) <= 0:
+        return 0.0
+    return BEND_WEIGHT * theirs * (min(ours, theirs) / max(ours, theirs)) ** 2
+
+
+def surface_bend(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(n,) how much the surface bends at each vertex, of either sign (a curvature, in one
+    over the positions' unit): the umbrella vector (the mean of the neighbours minus the
+    vertex) along the normal, over the square of the mean length of the vertex's edges. A
+    rim, a crease and a tip stand out; flat skin is near 0, at any resolution."""
+    n = len(vertices)
+    laplacian = uniform_laplacian(n, triangles)
+    degree = np.maximum(laplacian.diagonal(), 1.0)
+    umbrella = -(laplacian @ vertices) / degree[:, None]
+    along = np.einsum("ij,ij->i", umbrella, vertex_normals(vertices, triangles))
+    edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    lengths = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
+    ends = edges.ravel()
+    mean_edge = np.bincount(ends, np.repeat(lengths, 2), n) / np.maximum(
+        np.bincount(ends, minlength=n), 1
+    )
+    return along / np.maximum(mean_edge, 1e-300) ** 2
 
 
 def _landmark_pulls(
@@ -282,12 +344,16 @@ def closest_points(
     vertices: np.ndarray,
     triangles: np.ndarray,
     normals: np.ndarray | None = None,
+    bends: tuple[np.ndarray, np.ndarray, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each point: the closest point of the triangle mesh, its triangle and barycentric
     weights (among the triangles around its :data:`CANDIDATE_VERTICES` nearest vertices).
 
     With the points' unit ``normals`` (k, 3), the closest of the triangles facing within
     :data:`FACING_COSINE` of the point's normal, where there is one among the candidates.
+    With ``bends`` (the points' and the mesh vertices' :func:`surface_bend`, and a length), a
+    point where the two surfaces bend apart counts as that length times the difference
+    farther away.
     """
     n, m = len(vertices), len(triangles)
     corner_triangle = np.repeat(np.arange(m), 3)
@@ -306,6 +372,10 @@ def closest_points(
     closest, weights = closest_on_triangles(points[owner], vertices[triangles[tri]])
     gap = closest - points[owner]
     d = np.einsum("ij,ij->i", gap, gap)
+    if bends is not None:
+        own, theirs, length = bends
+        apart = own[owner] - np.einsum("ic,ic->i", weights, theirs[triangles[tri]])
+        d = d + (length * apart) ** 2
     if normals is not None and len(d):
         corners = vertices[triangles[tri]]
         facing = cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])

@@ -6,7 +6,7 @@ import pytest
 from procedural_meshes import bend, bump, tube
 
 from solver import Polygons, Transfer, transfer
-from solver.surface_correspondence import closest_on_triangles
+from solver.surface_correspondence import closest_on_triangles, surface_bend
 
 
 def relative_error(result, reference, rest) -> float:
@@ -163,3 +163,56 @@ def test_the_closest_point_of_a_triangle_is_in_each_of_its_regions():
     want = np.array([[0.2, 0.2, 0], [0, 0, 0], [1, 0, 0], [0.5, 0, 0], [0.5, 0.5, 0]])
     assert np.allclose(closest, want)
     assert np.allclose(weights.sum(axis=1), 1.0) and (weights >= 0).all()
+
+
+def icosphere(levels: int, radius: float = 1.0):
+    """A sphere of triangles: an icosahedron split ``levels`` times."""
+    t = (1.0 + 5**0.5) / 2.0
+    vertices = [
+        (-1, t, 0), (1, t, 0), (-1, -t, 0), (1, -t, 0), (0, -1, t), (0, 1, t),
+        (0, -1, -t), (0, 1, -t), (t, 0, -1), (t, 0, 1), (-t, 0, -1), (-t, 0, 1),
+    ]  # fmt: skip
+    faces = [
+        (0, 11, 5), (0, 5, 1), (0, 1, 7), (0, 7, 10), (0, 10, 11), (1, 5, 9), (5, 11, 4),
+        (11, 10, 2), (10, 7, 6), (7, 1, 8), (3, 9, 4), (3, 4, 2), (3, 2, 6), (3, 6, 8),
+        (3, 8, 9), (4, 9, 5), (2, 4, 11), (6, 2, 10), (8, 6, 7), (9, 8, 1),
+    ]  # fmt: skip
+    vertices = [np.array(v, float) / np.linalg.norm(v) for v in vertices]
+
+    def half(a, b, middle):
+        key = (min(a, b), max(a, b))
+        if key not in middle:
+            point = vertices[a] + vertices[b]
+            vertices.append(point / np.linalg.norm(point))
+            middle[key] = len(vertices) - 1
+        return middle[key]
+
+    for _ in range(levels):
+        middle: dict = {}
+        split = []
+        for a, b, c in faces:
+            ab, bc, ca = half(a, b, middle), half(b, c, middle), half(c, a, middle)
+            split += [(a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca)]
+        faces = split
+    return radius * np.array(vertices), np.array(faces)
+
+
+def test_a_sphere_bends_alike_at_two_resolutions_and_a_plane_not_at_all():
+    coarse, coarse_faces = icosphere(2, radius=2.0)
+    fine, fine_faces = icosphere(4, radius=2.0)
+    a = surface_bend(coarse, coarse_faces)
+    b = surface_bend(fine, fine_faces)
+    assert len(fine) > 10 * len(coarse)
+    assert np.median(a) == pytest.approx(np.median(b), rel=0.15)  # a curvature, not per edge
+    assert np.median(b) < 0  # the neighbours lie inside the outward normal
+    x, y = np.meshgrid(np.arange(6.0), np.arange(5.0) * 1.3, indexing="ij")
+    plane = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    a_, b_ = np.meshgrid(np.arange(5), np.arange(4), indexing="ij")
+    corner = (a_ * 5 + b_).ravel()
+    plane_faces = np.concatenate(
+        [
+            np.stack([corner, corner + 5, corner + 6], 1),
+            np.stack([corner, corner + 6, corner + 1], 1),
+        ]
+    )
+    assert np.abs(surface_bend(plane, plane_faces)).max() < 1e-12
