@@ -369,7 +369,17 @@ def closest_points(
     # most of their triangles.
     pair = np.unique(owner * np.int64(m) + rows.indices)
     owner, tri = pair // m, pair % m
-    closest, weights = closest_on_triangles(points[owner], vertices[triangles[tri]])
+    # Each triangle's corner, edges and their products once; the pairs gather them.
+    a = vertices[triangles[:, 0]]
+    ab, ac = vertices[triangles[:, 1]] - a, vertices[triangles[:, 2]] - a
+    squares = (
+        np.einsum("ij,ij->i", ab, ab),
+        np.einsum("ij,ij->i", ab, ac),
+        np.einsum("ij,ij->i", ac, ac),
+    )
+    closest, weights = _closest_on_edges(
+        points[owner], a[tri], ab[tri], ac[tri], tuple(x[tri] for x in squares)
+    )
     gap = closest - points[owner]
     d = np.einsum("ij,ij->i", gap, gap)
     if bends is not None:
@@ -377,8 +387,7 @@ def closest_points(
         apart = own[owner] - np.einsum("ic,ic->i", weights, theirs[triangles[tri]])
         d = d + (length * apart) ** 2
     if normals is not None and len(d):
-        corners = vertices[triangles[tri]]
-        facing = cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        facing = cross(ab, ac)[tri]
         length = np.linalg.norm(facing, axis=1)
         cosine = np.einsum("ij,ij->i", facing, normals[owner]) / np.where(length > 0, length, 1)
         # Every triangle facing away ranks behind every triangle facing the point.
@@ -394,15 +403,34 @@ def closest_points(
 def closest_on_triangles(p: np.ndarray, corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Closest points of (m, 3, 3) triangles to (m, 3) points, and their barycentric weights
     (the Voronoi regions of the corners, edges and face; Ericson 2005, 5.1.5)."""
-    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
-    ab, ac = b - a, c - a
+    a = corners[:, 0]
+    return _closest_on_edges(p, a, corners[:, 1] - a, corners[:, 2] - a)
 
-    def dots(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return np.einsum("ij,ij->i", ab, q), np.einsum("ij,ij->i", ac, q)
 
-    d1, d2 = dots(p - a)
-    d3, d4 = dots(p - b)
-    d5, d6 = dots(p - c)
+def _closest_on_edges(
+    p: np.ndarray,
+    a: np.ndarray,
+    ab: np.ndarray,
+    ac: np.ndarray,
+    squares: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`closest_on_triangles` of triangles given by a corner ``a`` and the edges ``ab``
+    and ``ac`` from it, with their products ``(ab.ab, ab.ac, ac.ac)`` when known.
+
+    Ericson's six products of the edges with the point's offsets from the corners come from
+    two: ``p - b = (p - a) - ab`` and ``p - c = (p - a) - ac``.
+    """
+    if squares is None:
+        squares = (
+            np.einsum("ij,ij->i", ab, ab),
+            np.einsum("ij,ij->i", ab, ac),
+            np.einsum("ij,ij->i", ac, ac),
+        )
+    aa, bc_, cc = squares
+    q = p - a
+    d1, d2 = np.einsum("ij,ij->i", ab, q), np.einsum("ij,ij->i", ac, q)
+    d3, d4 = d1 - aa, d2 - bc_
+    d5, d6 = d1 - bc_, d2 - cc
     va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
     denominator = va + vb + vc
     safe = np.where(np.abs(denominator) > 1e-300, denominator, 1.0)
@@ -427,7 +455,7 @@ def closest_on_triangles(p: np.ndarray, corners: np.ndarray) -> tuple[np.ndarray
     ):
         w[mask] = 0.0
         w[mask, corner] = 1.0
-    return np.einsum("ic,icd->id", w, corners), w
+    return a + w[:, 1:2] * ab + w[:, 2:3] * ac, w
 
 
 def _folded_share(
