@@ -141,6 +141,18 @@ def polygon_arrays(mesh: bpy.types.Mesh) -> tuple[np.ndarray, np.ndarray]:
     return sizes, corners
 
 
+def vertex_group_members(ob: bpy.types.Object, group_names: list[str]) -> dict[str, np.ndarray]:
+    """The vertices of weight above 0 in each of ``group_names``, read in one pass."""
+    index_of = {ob.vertex_groups[name].index: name for name in group_names}
+    members: dict[str, list[int]] = {name: [] for name in group_names}
+    for vertex in ob.data.vertices:
+        for element in vertex.groups:
+            name = index_of.get(element.group)
+            if name is not None and element.weight > 0:
+                members[name].append(vertex.index)
+    return {name: np.array(ids, dtype=np.int64) for name, ids in members.items()}
+
+
 def vertex_group_weights(ob: bpy.types.Object, group_name: str) -> np.ndarray:
     """(n,) float64 weights of the vertex group ``group_name``; 0 where a vertex is not in it."""
     group_index = ob.vertex_groups[group_name].index

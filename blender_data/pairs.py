@@ -190,19 +190,18 @@ def read_landmarks(
 ) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
     """Each landmark group's vertices on the source and on the target (a :class:`MissingInputError`
     for a group that is empty on either)."""
-    out = []
-    for name in landmark_names(source, target):
-        ids = []
+    names = landmark_names(source, target)
+    if not names:
+        return ()
+    on = {ob: mesh_arrays.vertex_group_members(ob, names) for ob in (source, target)}
+    for name in names:
         for ob in (source, target):
-            members = np.flatnonzero(mesh_arrays.vertex_group_weights(ob, name) > 0)
-            if len(members) == 0:
+            if len(on[ob][name]) == 0:
                 raise MissingInputError(
                     f"Landmark group '{name}' has no vertices on '{ob.name}': assign the "
                     "feature's vertices on both meshes, or rename the group"
                 )
-            ids.append(members)
-        out.append((ids[0], ids[1]))
-    return tuple(out)
+    return tuple((on[source][name], on[target][name]) for name in names)
 
 
 def check_deformed_object(source: bpy.types.Object, deformed) -> None:

@@ -12,7 +12,10 @@ the target's own springs and frames. The binding comes from geometry alone:
 2. a non-rigid fit keeps the source's own shape detail (its uniform Laplacian, squared) while
    each source vertex is pulled to its closest point of the target and each target vertex
    pulls its closest point of the source, with the detail's stiffness going from stiff to
-   loose (after Sumner and Popovic 2004's correspondence phase, without markers);
+   loose (after Sumner and Popovic 2004's correspondence phase, without markers). A closest
+   point is one on a triangle facing the point's own way (:data:`FACING_COSINE`) and, in the
+   fit, where both surfaces bend alike (:func:`surface_bend`, :data:`BEND_WEIGHT`): the
+   nearest surface is often the wrong side of a thin part, or the skin next to a lid's rim;
 3. each target vertex is bound to its closest point of the fitted source.
 
 Landmarks help where geometry alone is ambiguous: pairs of vertex sets, one on each mesh, that
@@ -21,7 +24,8 @@ each source vertex of a set is pulled, :data:`LANDMARK_WEIGHT` times harder than
 surface, to the nearest target vertex of its pair, and each target vertex of the set pulls the
 nearest source vertex of it.
 
-bench/other_topology_prototype.py measures the choices. The binding is as good as the fit:
+bench/other_topology_prototype.py and bench/other_topology_targets.py measure the choices
+(docs/benchmarks.md). The binding is as good as the fit:
 where the fit slides one surface's features over the other's (a thin eyelid onto the skin
 above it), the transfer there carries the wrong part's motion. :class:`Correspondence` says how
 far the fit stayed from the target and how much of the target it folds.
