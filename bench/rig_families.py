@@ -3,6 +3,7 @@
 
     python bench/rig_families.py                 # every case: this version against Sumner's
     python bench/rig_families.py --targets 1     # one body only (a quick look)
+    python bench/rig_families.py --joint-reach 0 --out FILE   # another joint reach
 
 Target rest poses no data set here has (sitting, forearms crossed, an arm overhead, arms 30 and
 60 degrees below horizontal, the torso twisted 45 degrees, the head tilted to a shoulder) and
@@ -150,8 +151,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--targets", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--out", default=str(RESULTS))
+    parser.add_argument(
+        "--joint-reach", type=float, help="solver.chained_frames.JOINT_REACH for this run"
+    )
     args = parser.parse_args()
-    from solver import Transfer
+    from solver import Transfer, chained_frames
+
+    if args.joint_reach is not None:
+        chained_frames.JOINT_REACH = args.joint_reach
 
     rows = []
     for case in family_cases(targets=tuple(args.targets)):

@@ -169,6 +169,14 @@ def test_the_binding_is_kept_with_the_target_and_found_again_only_when_its_input
     plan = api.plan_all_shape_keys(source, [target], other_topology=True, replace=True)
     api.write_shape_keys(plan.solve(workers=2, processes=True))
     assert len(target[name]["corners"]) == 3 * len(target.data.vertices)
+    # A kept binding reaches the solve processes: the same keys as solved here.
+    api.clear_cache()
+    plan = api.plan_all_shape_keys(source, [target], other_topology=True, replace=True)
+    there = plan.solve(workers=2, processes=True)
+    api.clear_cache()
+    here = plan.solve(workers=1)
+    for a, b in zip(here, there, strict=True):
+        assert np.array_equal(a.local_positions, b.local_positions)
 
 
 def test_an_animation_onto_a_target_of_its_own_mesh_bends_frame_by_frame(api, scenes, tubes):
