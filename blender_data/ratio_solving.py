@@ -129,6 +129,7 @@ def write_ratio(solve: RatioSolve, result: TransferResult) -> TransferOutcome:
         warnings=solve.warnings + list(result.info.warnings),
         move_slider=False,  # the artist may have dragged on while this solved
         target_state=solve.pair.target_state,
+        binding=solve.pair.binding_to_keep(),
     )
     return write_shape_keys([pending])[0]
 

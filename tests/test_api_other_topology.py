@@ -169,6 +169,11 @@ def test_the_binding_is_kept_with_the_target_and_found_again_only_when_its_input
     plan = api.plan_all_shape_keys(source, [target], other_topology=True, replace=True)
     api.write_shape_keys(plan.solve(workers=2, processes=True))
     assert len(target[name]["corners"]) == 3 * len(target.data.vertices)
+    # The Ratio slider keeps a binding it had to find again.
+    del target[name]
+    api.clear_cache()
+    api.set_ratio(target, "Bend", 0.5)
+    assert len(target[name]["corners"]) == 3 * len(target.data.vertices)
     # A kept binding reaches the solve processes: the same keys as solved here.
     api.clear_cache()
     plan = api.plan_all_shape_keys(source, [target], other_topology=True, replace=True)
