@@ -313,7 +313,8 @@ def surface_bend(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     mean_edge = np.bincount(ends, np.repeat(lengths, 2), n) / np.maximum(
         np.bincount(ends, minlength=n), 1
     )
-    return along / np.maximum(mean_edge, 1e-300) ** 2
+    # A vertex on no edge (loose) bends nowhere.
+    return np.divide(along, mean_edge**2, out=np.zeros(n), where=mean_edge > 0)
 
 
 def _landmark_pulls(
@@ -396,6 +397,7 @@ def closest_points(
         cosine = np.einsum("ij,ij->i", facing, normals[owner]) / np.where(length > 0, length, 1)
         # Every triangle facing away ranks behind every triangle facing the point.
         d = d + (cosine < FACING_COSINE) * (float(d.max()) + 1.0)
+    d = np.nan_to_num(d, nan=np.inf)  # every point gets one of its candidates, whatever
     starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
     nearest = np.minimum.reduceat(d, starts)
     is_min = d == np.repeat(nearest, np.diff(np.r_[starts, len(d)]))

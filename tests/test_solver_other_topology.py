@@ -46,6 +46,18 @@ def transfer_info_of_same_topology(source, faces):
     return Transfer(source, source * 1.1, faces).solve(source).info
 
 
+def test_a_target_with_a_loose_vertex_is_bound_and_bent_too():
+    source, faces = tube(40, 24)
+    target, target_faces = tube(31, 17, profile=thicker)
+    target = np.vstack([target, [[0.3, 0.2, 2.0]]])  # on no face, inside the tube
+    deformed = bend(source, np.radians(70), 1.5, 2.5)
+    t = Transfer(source, target, faces, target_faces=target_faces)
+    result = t.solve(deformed).positions
+    assert result.shape == target.shape and np.isfinite(result).all()
+    reference = bend(target, np.radians(70), 1.5, 2.5)
+    assert relative_error(result[:-1], reference[:-1], target[:-1]) < 0.05
+
+
 def test_faces_equal_to_the_sources_take_the_same_topology_path_bitwise():
     source, faces = tube(20, 12)
     target, _ = tube(20, 12, profile=thicker)
