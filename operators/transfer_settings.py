@@ -53,7 +53,10 @@ class STRETCH_TRANSFER_PG_settings(bpy.types.PropertyGroup):
     to_selected: BoolProperty(
         name="All Selected Meshes",
         default=False,
-        description="Transfer onto every selected mesh that matches the source",
+        description=(
+            "Transfer onto every selected mesh that matches the source (with Other Topology, "
+            "onto every selected mesh)"
+        ),
     )
     # The options (ratio, method, quality, ...): transfer_option_table.py's rows.
     __annotations__.update(api.option_properties())
@@ -77,14 +80,17 @@ class STRETCH_TRANSFER_PG_settings(bpy.types.PropertyGroup):
         return None
 
     def targets(self, context: bpy.types.Context) -> list[bpy.types.Object]:
-        """The target, or with ``to_selected`` every selected mesh matching the source."""
+        """The target, or with ``to_selected`` every selected mesh matching the source (with
+        Other Topology, every selected mesh: each is bound to the source)."""
         if self.to_selected:
             n = len(self.source.data.vertices) if _is_mesh(self.source) else -1
             excluded = {self.source, self.deformed_object}
             return [
                 ob
                 for ob in context.selected_objects
-                if _is_mesh(ob) and ob not in excluded and len(ob.data.vertices) == n
+                if _is_mesh(ob)
+                and ob not in excluded
+                and (self.other_topology or len(ob.data.vertices) == n)
             ]
         target = self.target
         if target is None:
@@ -122,6 +128,8 @@ class STRETCH_TRANSFER_PG_settings(bpy.types.PropertyGroup):
     def targets_problem(self, context: bpy.types.Context) -> str | None:
         targets = self.targets(context)
         if not targets and self.to_selected and _is_mesh(self.source):
+            if self.other_topology:
+                return "no mesh is selected besides the source"
             n = len(self.source.data.vertices)
             return f"no selected mesh has {n} vertices like the source"
         deformed = self.deformed_object if self.deformed_mode == "OBJECT" else None

@@ -203,3 +203,21 @@ def test_an_animation_onto_a_target_of_its_own_mesh_bends_frame_by_frame(api, sc
     assert error / motion < 0.05
     assert np.abs(scenes.key_positions(target, "Limb frame 1") - rest).max() < 1e-5
     assert "stretch_transfer_binding" in target.keys()  # kept for the next transfer
+
+
+def test_all_selected_meshes_with_other_topology_takes_meshes_of_their_own_too(scenes, tubes):
+    bpy = scenes.bpy
+    source, target = tubes
+    settings = bpy.context.scene.stretch_transfer
+    settings.source, settings.deformed_mode, settings.deformed_key = source, "SHAPE_KEY", "Bend"
+    settings.to_selected = True
+    scenes.select_only(target, source)
+    with pytest.raises(RuntimeError, match="No selected mesh has"):
+        bpy.ops.stretch_transfer.transfer()  # another vertex count: not a match without it
+    assert target.data.shape_keys is None
+    settings.other_topology = True
+    assert bpy.ops.stretch_transfer.transfer() == {"FINISHED"}
+    assert "Bend" in target.data.shape_keys.key_blocks
+    scenes.select_only(source)
+    with pytest.raises(RuntimeError, match="No mesh is selected besides the source"):
+        bpy.ops.stretch_transfer.transfer()
