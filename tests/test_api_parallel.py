@@ -4,6 +4,8 @@ nothing."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -88,6 +90,12 @@ def test_a_cancelled_transfer_writes_nothing(api, heads):
     assert running.done < running.total  # keys not started were dropped
     for target in targets:
         assert target.data.shape_keys is None  # nothing was written
+    # The keys already being solved finish unseen: wait for them, so that their pairs' setups
+    # do not land in the cache while a later test counts what it builds.
+    deadline = time.monotonic() + 60
+    while not running.finished and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert running.finished
 
 
 def test_the_default_number_of_workers_stays_within_the_cores_and_the_memory(api):
