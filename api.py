@@ -39,6 +39,7 @@ import bpy
 
 from .blender_data import (
     animation_transfer,
+    landmark_writer,
     mesh_checks,
     output_files,
     pairs,
@@ -128,6 +129,7 @@ __all__ = [
     "remove_empty_folders",
     "remove_temporary_files",
     "save_with_caches",
+    "set_landmark",
     "set_ratio",
     "signals_held",
     "start_solve_processes",
@@ -456,6 +458,23 @@ def landmark_groups(source: bpy.types.Object, target: bpy.types.Object) -> list[
     feature on both (a point, a lid's rim, the line of the lips); a transfer with
     ``other_topology`` keeps them together when it binds the target to the source."""
     return pairs.landmark_names(source, target)
+
+
+def set_landmark(
+    source: bpy.types.Object,
+    target: bpy.types.Object,
+    name: str,
+    source_vertices: Sequence[int],
+    target_vertices: Sequence[int],
+) -> str:
+    """Tie ``source_vertices`` of ``source`` to ``target_vertices`` of a target of its own
+    topology: the landmark pairs of ``solver.transfer(..., landmarks=...)``, as indices. It is
+    written as a vertex group of one name on each mesh (``name`` with :data:`LANDMARK_PREFIX`
+    before it unless it starts so; a group of that name gets these vertices instead of its
+    own), so that the panel, a farm run of the saved .blend and every later transfer read it.
+    Returns the groups' name. Bad indices raise :class:`BadOptionError` before anything is
+    written; a changed landmark makes the next transfer bind the target again."""
+    return landmark_writer.set_landmark(source, target, name, source_vertices, target_vertices)
 
 
 def transfer_all_problem(

@@ -68,6 +68,7 @@ API_SECTIONS = {
         "matching_shape_keys",
         "check_frames",
         "landmark_groups",
+        "set_landmark",
         "check_output_paths",
         "check_cache_paths",
     ],

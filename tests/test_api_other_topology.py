@@ -107,6 +107,49 @@ def test_an_empty_landmark_group_is_refused_by_name_and_nothing_is_written(api, 
     assert target.data.shape_keys is None
 
 
+def test_landmarks_given_as_indices_are_the_groups_the_transfer_reads(api, scenes, turned_tubes):
+    source, target = turned_tubes
+    api.transfer_shape_key(source, "Bump", target, other_topology=True)
+    by_groups = scenes.key_positions(target, "Bump")
+    members = {}
+    for name in api.landmark_groups(source, target):
+        for ob in (source, target):
+            group = ob.vertex_groups[name]
+            members[ob, name] = [
+                v.index for v in ob.data.vertices if any(g.group == group.index for g in v.groups)
+            ]
+            ob.vertex_groups.remove(group)
+    assert api.landmark_groups(source, target) == []
+    for name in ("Back", "LandmarkFront", "Left"):
+        full = name if name.startswith("Landmark") else "Landmark" + name
+        written = api.set_landmark(
+            source, target, name, members[source, full], np.array(members[target, full])
+        )
+        assert written == full
+    api.transfer_shape_key(source, "Bump", target, other_topology=True, replace=True)
+    assert np.array_equal(scenes.key_positions(target, "Bump"), by_groups)
+
+
+@pytest.mark.parametrize(
+    "source_vertices, target_vertices, message",
+    [
+        ([0, 1], [10**6], "'Proxy' has vertices 0 to"),
+        ([-1], [0], "'Limb' has vertices 0 to"),
+        ([], [0], "expected one or more vertex indices of 'Limb'"),
+        ([0.5], [0], "expected one or more vertex indices of 'Limb'"),
+        ([0], [[0, 1]], "expected one or more vertex indices of 'Proxy'"),
+    ],
+)
+def test_bad_landmark_indices_are_refused_by_name_and_nothing_is_written(
+    api, turned_tubes, source_vertices, target_vertices, message
+):
+    source, target = turned_tubes
+    before = {ob: [g.name for g in ob.vertex_groups] for ob in (source, target)}
+    with pytest.raises(api.BadOptionError, match=message):
+        api.set_landmark(source, target, "Chin", source_vertices, target_vertices)
+    assert {ob: [g.name for g in ob.vertex_groups] for ob in (source, target)} == before
+
+
 def test_the_panel_says_a_target_has_its_own_topology_and_names_its_landmarks(scenes, turned_tubes):
     from types import SimpleNamespace
     from unittest.mock import MagicMock
