@@ -167,7 +167,10 @@ class TriangleTree:
         self.positions = np.asarray(positions, dtype=np.float64)
         self.faces = np.asarray(faces, dtype=np.int64)
         corners = self.positions[self.faces]
-        low, high = corners.min(axis=1), corners.max(axis=1)
+        # Elementwise over the three corners: a reduction over a short middle axis is several
+        # times slower in NumPy, and this is most of a tree's build.
+        low = np.minimum(np.minimum(corners[:, 0], corners[:, 1]), corners[:, 2])
+        high = np.maximum(np.maximum(corners[:, 0], corners[:, 1]), corners[:, 2])
         n_leaves = max(1, -(-len(self.faces) // LEAF_SIZE))
         self.depth = int(np.ceil(np.log2(n_leaves))) if n_leaves > 1 else 0
         slots = (2**self.depth) * LEAF_SIZE
@@ -184,8 +187,13 @@ class TriangleTree:
         if not len(low):  # no triangles: every leaf is padding, out of every ray's reach
             low = high = np.zeros((1, 3))
         index = np.where(filled, self.leaf_triangles, 0)
-        low = np.where(filled[..., None], low[index], np.inf).min(axis=1) - pad
-        high = np.where(filled[..., None], high[index], -np.inf).max(axis=1) + pad
+        low_slots = np.where(filled[..., None], low[index], np.inf)
+        high_slots = np.where(filled[..., None], high[index], -np.inf)
+        low, high = low_slots[:, 0], high_slots[:, 0]
+        for slot in range(1, LEAF_SIZE):
+            low = np.minimum(low, low_slots[:, slot])
+            high = np.maximum(high, high_slots[:, slot])
+        low, high = low - pad, high + pad
         # boxes[d] = (low, high), each (3, 2**d): the nodes of depth d, whose children are
         # nodes 2k and 2k + 1 of depth d + 1.
         levels = [(low.T, high.T)]
