@@ -24,6 +24,7 @@ problem in :mod:`solver.equilibrium_problems`, the inversion repair in
 from __future__ import annotations
 
 import hashlib
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -442,6 +443,11 @@ class Transfer:
         if method == "offset" or ratio == 0.0:
             positions = setup.target_rest + ratio * (deformed - setup.source_rest)
         else:
+            # The springs' region and its struts need only the shape: they are found on the
+            # other core while the gradient transfer factorises and solves.
+            ahead = None
+            if method == "stretch" and setup.options.equilibrium != "everywhere":
+                ahead = _InBackground(self._region_and_struts, shape, held)
             t0 = time.perf_counter()
             fixed_set = self._fixed_sets.get(setup, held)
             info.seconds["factorize"] = time.perf_counter() - t0
@@ -460,7 +466,15 @@ class Transfer:
             positions, inverted = guess, guess_inverted
             if method == "stretch":
                 positions, inverted = self._equilibrium(
-                    shape, held, guess, guess_inverted, initial, previous, info, repair_inversions
+                    shape,
+                    held,
+                    guess,
+                    guess_inverted,
+                    initial,
+                    previous,
+                    info,
+                    repair_inversions,
+                    None if ahead is None else ahead.result(),
                 )
         if positions is guess:  # the result's guess stays the gradient transfer as it came
             positions = np.array(guess, copy=True)
@@ -525,6 +539,13 @@ class Transfer:
         ambiguity = setup.ambiguity(shape.jacobians)
         return equilibrium_region(setup.mesh, setup.gradient, ambiguity, held, regularization)
 
+    def _region_and_struts(self, shape: PreparedShape, held: np.ndarray) -> EquilibriumRegion:
+        """:meth:`_region`, with the struts from its free vertices cast (and kept)."""
+        region = self._region(shape, held)
+        if region.n_free:
+            self.setup.cast_struts(region.free)
+        return region
+
     def _equilibrium(
         self,
         shape: PreparedShape,
@@ -535,13 +556,16 @@ class Transfer:
         previous: TransferResult | None,
         info: TransferInfo,
         repair: bool,
+        region: EquilibriumRegion | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """The equilibrium of the springs over the shape's region, every other vertex at the
-        gradient transfer ``guess`` (whose inverted triangles are ``guess_inverted``), repaired
-        where the springs flipped triangles; and its inverted triangles."""
+        """The equilibrium of the springs over the shape's ``region`` (found here if not
+        given), every other vertex at the gradient transfer ``guess`` (whose inverted
+        triangles are ``guess_inverted``), repaired where the springs flipped triangles; and
+        its inverted triangles."""
         setup = self.setup
         t0 = time.perf_counter()
-        region = self._region(shape, held)
+        if region is None:
+            region = self._region(shape, held)
         info.ambiguous_triangles = region.seeds
         info.equilibrium_vertices = region.n_free
         info.start = "deformation gradient"
@@ -650,3 +674,26 @@ def transfer(
         .solve(source_deformed, ratio=ratio, pinned=pinned, method=method)
         .positions
     )
+
+
+class _InBackground:
+    """``function(*args)`` run on a thread of its own; :meth:`result` waits for it and returns
+    its value or raises what it raised."""
+
+    def __init__(self, function, *args) -> None:
+        self._value: Any = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, args=(function, args), daemon=True)
+        self._thread.start()
+
+    def _run(self, function, args) -> None:
+        try:
+            self._value = function(*args)
+        except BaseException as error:  # handed to the caller by result()
+            self._error = error
+
+    def result(self) -> Any:
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._value

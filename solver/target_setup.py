@@ -297,6 +297,13 @@ class TargetSetup:
             springs = self.target_springs.around(free)
         return self._lengths(springs)
 
+    def cast_struts(self, free: np.ndarray) -> None:
+        """Cast (and keep) the struts from the ``free`` vertices (bool per vertex) that
+        :meth:`network` will need, ahead of it."""
+        if self.options.internal:
+            with self._springs_lock:
+                self.target_springs.struts_from(np.flatnonzero(free))
+
     def _lengths(self, springs: SpringNetwork) -> NetworkLengths:
         pairs = springs.pairs
         rest_source = spring_lengths(self.source_rest, pairs)

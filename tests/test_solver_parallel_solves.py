@@ -4,7 +4,8 @@
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
-from procedural_meshes import bend, cross_pose_limb_case
+import pytest
+from procedural_meshes import bend, cross_pose_limb_case, rippled_tube_case
 
 from solver import Transfer
 
@@ -41,3 +42,41 @@ def test_shapes_solved_in_threads_on_siblings_equal_the_sequential_answers():
     for want, have in zip(expected, got, strict=True):
         assert np.array_equal(want.positions, have.positions)
         assert want.info.iterations == have.info.iterations
+
+
+def test_the_region_found_beside_the_gradient_transfer_gives_the_answer_found_after_it(
+    monkeypatch,
+):
+    """A solve finds the springs' region and its struts on a second thread while the gradient
+    transfer runs: the same answer as finding them after it, and an error there reaches the
+    caller."""
+    from solver import stretch_transfer
+
+    case = rippled_tube_case(2000)
+    shape = case.source_deformed
+    beside = Transfer(case.source_rest, case.target_rest, case.faces).solve(shape)
+    assert beside.info.equilibrium_vertices > 0, "the case must give the springs a region"
+
+    class AfterIt:
+        """Runs the function when its result is asked for, after the gradient transfer."""
+
+        def __init__(self, function, *args):
+            self.function, self.args = function, args
+
+        def result(self):
+            return self.function(*self.args)
+
+    monkeypatch.setattr(stretch_transfer, "_InBackground", AfterIt)
+    after = Transfer(case.source_rest, case.target_rest, case.faces).solve(shape)
+    assert np.array_equal(beside.positions, after.positions)
+    assert beside.info.iterations == after.info.iterations
+    monkeypatch.undo()
+
+    failing = Transfer(case.source_rest, case.target_rest, case.faces)
+
+    def broken(jacobians):
+        raise FloatingPointError("ambiguity failed")
+
+    monkeypatch.setattr(failing.setup, "ambiguity", broken)
+    with pytest.raises(FloatingPointError, match="ambiguity failed"):
+        failing.solve(shape)
