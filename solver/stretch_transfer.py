@@ -448,34 +448,38 @@ class Transfer:
             ahead = None
             if method == "stretch" and setup.options.equilibrium != "everywhere":
                 ahead = _InBackground(self._region_and_struts, shape, held)
-            t0 = time.perf_counter()
-            fixed_set = self._fixed_sets.get(setup, held)
-            info.seconds["factorize"] = time.perf_counter() - t0
-            info.free_vertices = int(fixed_set.free.sum())
-            if fixed_set.grids:
-                info.multigrid_levels = [fixed_set.grids[0].shape[0]] + [
-                    grid.shape[1] for grid in fixed_set.grids
-                ]
-            t0 = time.perf_counter()
-            guess = fixed_set.gradient_solver.solve(
-                shape.jacobians, setup.target_rest, shape.guide, 1e-8
-            )
-            info.seconds["guess"] = time.perf_counter() - t0
-            guess_inverted = setup.inverted(guess, shape)
-            info.inverted_in_guess = int(np.count_nonzero(guess_inverted))
-            positions, inverted = guess, guess_inverted
-            if method == "stretch":
-                positions, inverted = self._equilibrium(
-                    shape,
-                    held,
-                    guess,
-                    guess_inverted,
-                    initial,
-                    previous,
-                    info,
-                    repair_inversions,
-                    None if ahead is None else ahead.result(),
+            try:
+                t0 = time.perf_counter()
+                fixed_set = self._fixed_sets.get(setup, held)
+                info.seconds["factorize"] = time.perf_counter() - t0
+                info.free_vertices = int(fixed_set.free.sum())
+                if fixed_set.grids:
+                    info.multigrid_levels = [fixed_set.grids[0].shape[0]] + [
+                        grid.shape[1] for grid in fixed_set.grids
+                    ]
+                t0 = time.perf_counter()
+                guess = fixed_set.gradient_solver.solve(
+                    shape.jacobians, setup.target_rest, shape.guide, 1e-8
                 )
+                info.seconds["guess"] = time.perf_counter() - t0
+                guess_inverted = setup.inverted(guess, shape)
+                info.inverted_in_guess = int(np.count_nonzero(guess_inverted))
+                positions, inverted = guess, guess_inverted
+                if method == "stretch":
+                    positions, inverted = self._equilibrium(
+                        shape,
+                        held,
+                        guess,
+                        guess_inverted,
+                        initial,
+                        previous,
+                        info,
+                        repair_inversions,
+                        None if ahead is None else ahead.result(),
+                    )
+            finally:
+                if ahead is not None:  # never left running past the solve, whatever it raised
+                    ahead.wait()
         if positions is guess:  # the result's guess stays the gradient transfer as it came
             positions = np.array(guess, copy=True)
         positions[setup.loose] = shape.guide[setup.loose]
@@ -691,6 +695,10 @@ class _InBackground:
             self._value = function(*args)
         except BaseException as error:  # handed to the caller by result()
             self._error = error
+
+    def wait(self) -> None:
+        """Wait for it to finish, raising nothing."""
+        self._thread.join()
 
     def result(self) -> Any:
         self._thread.join()

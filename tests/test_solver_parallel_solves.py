@@ -66,6 +66,9 @@ def test_the_region_found_beside_the_gradient_transfer_gives_the_answer_found_af
         def result(self):
             return self.function(*self.args)
 
+        def wait(self):
+            pass
+
     monkeypatch.setattr(stretch_transfer, "_InBackground", AfterIt)
     after = Transfer(case.source_rest, case.target_rest, case.faces).solve(shape)
     assert np.array_equal(beside.positions, after.positions)
