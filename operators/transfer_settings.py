@@ -117,8 +117,15 @@ class STRETCH_TRANSFER_PG_settings(bpy.types.PropertyGroup):
         source = self.source
         if not self.other_topology or not _is_mesh(source) or target in (None, source):
             return None
-        if len(target.data.vertices) == len(source.data.vertices):
-            return None  # the same topology, or the connectivity check says otherwise
+        # Counts only: a redraw must not read every polygon. Equal counts under other faces
+        # get no note here; the transfer itself compares the faces.
+        ours, theirs = source.data, target.data
+        if (len(ours.vertices), len(ours.polygons), len(ours.loops)) == (
+            len(theirs.vertices),
+            len(theirs.polygons),
+            len(theirs.loops),
+        ):
+            return None
         names = api.landmark_groups(source, target)
         held = ", ".join(names) if names else f"none (groups named '{api.LANDMARK_PREFIX}...')"
         return f"Own topology, bound from geometry. Landmarks: {held}"

@@ -172,6 +172,17 @@ def test_the_panel_says_a_target_has_its_own_topology_and_names_its_landmarks(sc
         "Own topology, bound from geometry. Landmarks: LandmarkBack, LandmarkFront, LandmarkLeft"
         in labels()
     )
+    # The source's own vertices under other faces (its quads split into triangles) are a
+    # target of its own topology too; the source's copy is not.
+    rest, faces = tube(40, 24)
+    quads = faces.indices.reshape(-1, 4)
+    triangles = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    split = scenes.mesh_object("Split", rest, np.full(len(triangles), 3), triangles.ravel())
+    copy = scenes.mesh_object("Copy", rest, faces.sizes, faces.indices)
+    settings.target = split
+    assert any(text.startswith("Own topology") for text in labels())
+    settings.target = copy
+    assert not any("Own topology" in text for text in labels())
 
 
 def test_the_binding_is_kept_with_the_target_and_found_again_only_when_its_inputs_change(
