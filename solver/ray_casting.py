@@ -13,7 +13,9 @@ Used to build internal springs. Two exact searches, chosen per mesh by :func:`tr
   segment enters; at the leaves every remaining triangle is tested. It follows the triangles'
   own sizes, where a grid's cells have one: long thin triangles (the sides of a cylinder with
   many segments, the fan of a large n-gon) crowd hundreds into one cell or span thousands of
-  cells each, which made a grid's cost grow with the square of the vertex count.
+  cells each, which made a grid's cost grow with the square of the vertex count. Rays go
+  through it in growing reaches (a few leaves' sizes first, then longer for the rays that met
+  nothing), since a short segment enters far fewer boxes and most rays meet a wall soon.
 
 Both are exact: every crossing is tested, the nearest one wins (the lowest triangle index among
 equally near ones), so both give the same hits.
@@ -35,6 +37,11 @@ LEAF_SIZE = 4  # triangles per leaf of the tree
 # level holds stay within some tens of MB whatever the mesh.
 RAY_BATCH = 4096
 FAR = 1e300
+# A tree's rays are traced out to this many typical leaf sizes first, and the rays that cross
+# nothing there go on with a reach this many times longer, until the full distance: most rays
+# of a mesh meet a wall within a few leaves, and a short segment enters far fewer boxes.
+FIRST_REACH_LEAVES = 4.0
+REACH_GROWTH = 8.0
 
 
 @dataclass(frozen=True)
@@ -208,6 +215,18 @@ class TriangleTree:
         for lo, hi in levels:
             empty = lo[0] > hi[0]
             self.boxes.append((np.where(empty, FAR, lo), np.where(empty, FAR, hi)))
+        lo, hi = levels[-1]
+        filled_leaves = lo[0] <= hi[0]
+        diagonals = np.linalg.norm((hi - lo)[:, filled_leaves], axis=0)
+        # The typical leaf's size: where a tree's first reach starts.
+        self.leaf_extent = float(np.median(diagonals)) if len(diagonals) else 0.0
+        # Past the whole mesh's size a reach is as good as the full distance.
+        self.extent = (
+            float(np.linalg.norm(np.ptp(self.positions, axis=0))) if len(self.faces) else 0.0
+        )
+        corners = self.positions[self.faces]
+        # Each triangle as a corner and its two edges from it, what every crossing test reads.
+        self.edges = (corners[:, 0], corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
 
 
 def first_hits(
@@ -232,18 +251,31 @@ def first_hits(
     """
     origins = np.asarray(origins, dtype=np.float64)
     directions = np.asarray(directions, dtype=np.float64)
-    corners = index.positions[index.faces]
-    edges = (corners[:, 0], corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     if isinstance(index, TriangleGrid):
+        corners = index.positions[index.faces]
+        edges = (corners[:, 0], corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
         return RayHits(*_walk(index, edges, origins, directions, max_distance, ignore_vertex))
     n_rays = len(origins)
     best_tri = np.full(n_rays, -1, dtype=np.int64)
     best_t = np.full(n_rays, np.inf)
-    for start in range(0, n_rays, RAY_BATCH):
-        batch = np.arange(start, min(start + RAY_BATCH, n_rays))
-        own = None if ignore_vertex is None else ignore_vertex[batch]
-        tri, t = _trace(index, edges, origins[batch], directions[batch], max_distance, own)
-        best_tri[batch], best_t[batch] = tri, t
+    # The nearest crossing within a reach is the nearest of all when there is one, so the
+    # growing reaches find the hits one trace to max_distance would.
+    pending = np.arange(n_rays)
+    # At most a few reaches before the whole mesh's size, however small its leaves.
+    first = max(FIRST_REACH_LEAVES * index.leaf_extent, index.extent / REACH_GROWTH**3)
+    reach = min(max_distance, first) if first > 0 else max_distance
+    while len(pending):
+        for start in range(0, len(pending), RAY_BATCH):
+            batch = pending[start : start + RAY_BATCH]
+            own = None if ignore_vertex is None else ignore_vertex[batch]
+            tri, t = _trace(index, index.edges, origins[batch], directions[batch], reach, own)
+            best_tri[batch], best_t[batch] = tri, t
+        if reach >= max_distance:
+            break
+        pending = pending[best_tri[pending] < 0]
+        reach *= REACH_GROWTH
+        if not reach > 0 or reach > index.extent:
+            reach = max_distance
     return RayHits(best_tri, best_t)
 
 

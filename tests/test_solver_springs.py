@@ -151,7 +151,8 @@ def tube_around_a_fine_sphere():
 @pytest.mark.parametrize(
     "shape", ["cylinder with 96-gon caps", "icosphere", "tube", "tube around a fine sphere"]
 )
-def test_ray_casting_finds_the_nearest_crossing_of_every_ray(shape, structure):
+@pytest.mark.parametrize("limit", [3.0, np.inf], ids=["within 3", "unlimited"])
+def test_ray_casting_finds_the_nearest_crossing_of_every_ray(shape, structure, limit):
     rng = np.random.default_rng(7)
     if shape == "icosphere":
         positions, triangles = icosphere(2)
@@ -173,8 +174,10 @@ def test_ray_casting_finds_the_nearest_crossing_of_every_ray(shape, structure):
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
     own = np.tile(np.arange(len(positions)), 2)
     index = structure(positions, triangles)
-    hits = ray_casting.first_hits(index, origins, directions, 3.0, ignore_vertex=own)
-    expected, distance = brute_force_first_hits(positions, triangles, origins, directions, 3.0, own)
+    hits = ray_casting.first_hits(index, origins, directions, limit, ignore_vertex=own)
+    expected, distance = brute_force_first_hits(
+        positions, triangles, origins, directions, limit, own
+    )
     assert (expected >= 0).sum() > 0.5 * len(origins)
     np.testing.assert_array_equal(hits.triangle, expected)
     np.testing.assert_allclose(hits.distance, distance, rtol=1e-12)
