@@ -242,6 +242,7 @@ def _cast_struts(
     walls: np.ndarray | None = None,
     index: TriangleGrid | TriangleTree | None = None,
     rays_from: np.ndarray | None = None,
+    normals: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact struts by ray casting over ``(positions[vertex_ids], tris)``: pairs, lengths.
 
@@ -249,13 +250,19 @@ def _cast_struts(
     triangles of the same surface (``tris`` themselves by default), through ``index`` when one
     is given (:func:`~solver.ray_casting.triangle_index` of those walls). ``rays_from`` (rows
     of ``vertex_ids``) limits the rays to those vertices; every used vertex casts by default.
+    ``normals`` are :func:`_inward_normals` of ``(vertex_ids, tris)`` and the walls' normals,
+    when the caller keeps them.
     """
     _, part_of = mesh.components
     pts = positions[vertex_ids]
     part = part_of[vertex_ids]
-    inward, flip = _inward_normals(mesh, positions, vertex_ids, tris)
-    tris = tris if walls is None else walls
-    face = triangle_normals(pts, tris)
+    if normals is None:
+        inward, flip = _inward_normals(mesh, positions, vertex_ids, tris)
+        tris = tris if walls is None else walls
+        face = triangle_normals(pts, tris)
+    else:
+        inward, flip, face = normals
+        tris = tris if walls is None else walls
     used = np.zeros(len(pts), dtype=bool)
     used[tris.ravel()] = True
     casting = used & (np.linalg.norm(inward, axis=1) > 0)
@@ -371,8 +378,7 @@ class TargetSprings:
         self._surface: SpringNetwork | None = None
         self._by_vertex: sp.csr_matrix | None = None  # vertex -> its surface springs
         self._whole: SpringNetwork | None = None
-        self._walls: np.ndarray | None = None
-        self._index: TriangleGrid | TriangleTree | None = None
+        self._casting: tuple[np.ndarray, TriangleTree, tuple] | None = None
         # Per vertex: its strut's other end, -1 for none, -2 while not cast yet.
         self._partner = np.full(mesh.n_vertices, -2, dtype=np.int64)
 
@@ -398,6 +404,27 @@ class TargetSprings:
             )
         return self._whole
 
+    @property
+    def has_casting_walls(self) -> bool:
+        """Whether :meth:`casting_walls` has been made."""
+        return self._casting is not None
+
+    def casting_walls(self) -> tuple[np.ndarray, TriangleTree, tuple]:
+        """What every region's rays are cast against, made on first use and kept: the walls
+        (:func:`casting_triangles`), their tree, and the vertices' inward normals with the
+        walls' normals. None of it depends on a shape."""
+        if self._casting is None:
+            walls = casting_triangles(self.mesh)
+            # The tree, not the grid, whatever the crowding: a region's few hundred rays cost
+            # less through it, and so does building it (bench/bench_strut_casting.py times both
+            # on whole meshes; both find the same hits).
+            index = TriangleTree(self.positions, walls)
+            inward, flip = _inward_normals(
+                self.mesh, self.positions, np.arange(self.mesh.n_vertices), self.mesh.triangles
+            )
+            self._casting = walls, index, (inward, flip, triangle_normals(self.positions, walls))
+        return self._casting
+
     def struts_from(self, vertices: np.ndarray) -> np.ndarray:
         """(k, 2) struts cast from ``vertices`` (indices), each to the far wall its inward
         normal meets (the rules of :func:`internal_pairs`), cast once per vertex."""
@@ -405,12 +432,7 @@ class TargetSprings:
         new = vertices[self._partner[vertices] == -2]
         if len(new):
             self._partner[new] = -1
-            if self._walls is None:
-                self._walls = casting_triangles(self.mesh)
-                # The tree, not the grid, whatever the crowding: a region's few hundred rays
-                # cost less through it, and so does building it (bench/bench_strut_casting.py
-                # times both on whole meshes; both find the same hits).
-                self._index = TriangleTree(self.positions, self._walls)
+            walls, index, normals = self.casting_walls()
             diagonal = float(np.linalg.norm(np.ptp(self.positions, axis=0)))
             pairs, _ = _cast_struts(
                 self.mesh,
@@ -419,9 +441,10 @@ class TargetSprings:
                 self.mesh.triangles,
                 diagonal,
                 np.cos(np.radians(60.0)),
-                walls=self._walls,
-                index=self._index,
+                walls=walls,
+                index=index,
                 rays_from=new,
+                normals=normals,
             )
             keep = ~self.mesh.has_edge(pairs[:, 0], pairs[:, 1]) & (pairs[:, 0] != pairs[:, 1])
             self._partner[pairs[keep, 0]] = pairs[keep, 1]

@@ -418,17 +418,33 @@ class Transfer:
         info.degenerate_triangles = int(np.count_nonzero(~setup.triangle_valid))
         info.loose_vertices = int(setup.loose.sum())
 
+        # What the struts are cast against does not depend on the shape: it is made on the
+        # other core while this one measures the shape.
+        walls_ahead = None
+        if (
+            method == "stretch"
+            and ratio != 0.0
+            and setup.options.equilibrium != "everywhere"
+            and not setup.casting_prepared
+        ):
+            walls_ahead = _InBackground(setup.prepare_casting)
         local = method in _LOCAL_METHODS or (
             method == "stretch" and setup.options.frames == "local"
         )
-        t0 = time.perf_counter()
-        frames = self.frames if local else None
+        try:
+            t0 = time.perf_counter()
+            frames = self.frames if local else None
+            frames_seconds = time.perf_counter() - t0
+            shape = self._prepare_shape(deformed, ratio, frames)
+        except BaseException:
+            if walls_ahead is not None:  # never left running past the solve
+                walls_ahead.wait()
+            raise
         if frames is not None:
-            info.seconds["frames"] = time.perf_counter() - t0
+            info.seconds["frames"] = frames_seconds
             info.frames = "local"
             info.turned_triangles = int(np.count_nonzero(frames.triangle_turned))
             info.largest_turn_degrees = float(frames.vertex_degrees.max(initial=0.0))
-        shape = self._prepare_shape(deformed, ratio, frames)
         hard = pins >= 1.0
         soft = (pins > 0) & ~hard
         static = shape.static if setup.options.keep_static else np.zeros(self.n_vertices, bool)
@@ -478,8 +494,10 @@ class Transfer:
                         None if ahead is None else ahead.result(),
                     )
             finally:
-                if ahead is not None:  # never left running past the solve, whatever it raised
-                    ahead.wait()
+                # Never left running past the solve, whatever it raised.
+                for thread in (walls_ahead, ahead):
+                    if thread is not None:
+                        thread.wait()
         if positions is guess:  # the result's guess stays the gradient transfer as it came
             positions = np.array(guess, copy=True)
         positions[setup.loose] = shape.guide[setup.loose]

@@ -297,6 +297,19 @@ class TargetSetup:
             springs = self.target_springs.around(free)
         return self._lengths(springs)
 
+    @property
+    def casting_prepared(self) -> bool:
+        """Whether the struts need nothing more before :meth:`cast_struts` (none are cast,
+        or what they are cast against is made)."""
+        return not self.options.internal or self.target_springs.has_casting_walls
+
+    def prepare_casting(self) -> None:
+        """Make what the struts are cast against (their walls, tree and normals), ahead of
+        :meth:`cast_struts`."""
+        if self.options.internal:
+            with self._springs_lock:
+                self.target_springs.casting_walls()
+
     def cast_struts(self, free: np.ndarray) -> None:
         """Cast (and keep) the struts from the ``free`` vertices (bool per vertex) that
         :meth:`network` will need, ahead of it."""
