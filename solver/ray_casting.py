@@ -188,14 +188,17 @@ class TriangleTree:
         self.leaf_triangles = self.leaf_triangles.reshape(-1, LEAF_SIZE)
         # Boxes are padded by a hair so that round-off never drops a crossing on a box's wall;
         # the exact test at the leaves decides.
-        extent = float(np.ptp(self.positions, axis=0).max()) if len(self.positions) else 1.0
-        pad = 1e-9 * max(extent, float(np.abs(self.positions).max(initial=0.0)), 1e-300)
-        filled = self.leaf_triangles >= 0
-        if not len(low):  # no triangles: every leaf is padding, out of every ray's reach
-            low = high = np.zeros((1, 3))
-        index = np.where(filled, self.leaf_triangles, 0)
-        low_slots = np.where(filled[..., None], low[index], np.inf)
-        high_slots = np.where(filled[..., None], high[index], -np.inf)
+        bottom, top = _column_bounds(self.positions)
+        extent = float((top - bottom).max()) if len(self.positions) else 1.0
+        biggest = float(np.maximum(np.abs(bottom), np.abs(top)).max(initial=0.0))
+        pad = 1e-9 * max(extent, biggest, 1e-300)
+        # The slots' boxes in leaf order; padding slots are empty boxes (low above high).
+        low_slots = np.full((slots, 3), np.inf)
+        high_slots = np.full((slots, 3), -np.inf)
+        low_slots[: len(order)] = low[order]
+        high_slots[: len(order)] = high[order]
+        low_slots = low_slots.reshape(-1, LEAF_SIZE, 3)
+        high_slots = high_slots.reshape(-1, LEAF_SIZE, 3)
         low, high = low_slots[:, 0], high_slots[:, 0]
         for slot in range(1, LEAF_SIZE):
             low = np.minimum(low, low_slots[:, slot])
@@ -221,10 +224,7 @@ class TriangleTree:
         # The typical leaf's size: where a tree's first reach starts.
         self.leaf_extent = float(np.median(diagonals)) if len(diagonals) else 0.0
         # Past the whole mesh's size a reach is as good as the full distance.
-        self.extent = (
-            float(np.linalg.norm(np.ptp(self.positions, axis=0))) if len(self.faces) else 0.0
-        )
-        corners = self.positions[self.faces]
+        self.extent = float(np.linalg.norm(top - bottom)) if len(self.faces) else 0.0
         # Each triangle as a corner and its two edges from it, what every crossing test reads.
         self.edges = (corners[:, 0], corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
 
@@ -402,13 +402,27 @@ def _morton_order(points: np.ndarray) -> np.ndarray:
     """Indices of ``points`` sorted along a 3D Morton (Z-order) curve: near points stay near."""
     if len(points) == 0:
         return np.zeros(0, dtype=np.int64)
-    low = points.min(axis=0)
-    span = np.maximum(points.max(axis=0) - low, 1e-300)
+    low, high = _column_bounds(points)
+    span = np.maximum(high - low, 1e-300)
     cells = np.clip(((points - low) / span * 2097151.0).astype(np.int64), 0, 2097151)
     code = np.zeros(len(points), dtype=np.int64)
     for axis in range(3):
         code |= _spread_bits(cells[:, axis]) << axis
-    return np.argsort(code, kind="stable")
+    # Any order among equal codes will do: the hits do not depend on the tree's grouping.
+    return np.argsort(code)
+
+
+def _column_bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each column's least and greatest value of an (n, k) array, (0, k) giving infinities.
+
+    Column by column: NumPy reduces the first axis of a C-ordered (n, 3) array some 20 times
+    slower than a contiguous column."""
+    columns = range(points.shape[1])
+    if not len(points):
+        return np.full(points.shape[1], np.inf), np.full(points.shape[1], -np.inf)
+    low = np.array([points[:, k].min() for k in columns])
+    high = np.array([points[:, k].max() for k in columns])
+    return low, high
 
 
 def _spread_bits(x: np.ndarray) -> np.ndarray:
