@@ -452,9 +452,9 @@ class TargetSprings:
         has = partner >= 0
         return np.stack([vertices[has], partner[has]], axis=1)
 
-    def around(self, free: np.ndarray) -> SpringNetwork:
-        """The springs a solve over the ``free`` vertices (bool per vertex) feels: the surface
-        springs with an end among them and the struts cast from them."""
+    def surface_by_vertex(self) -> tuple[SpringNetwork, sp.csr_matrix]:
+        """:attr:`surface`, and each vertex's surface springs (a vertex-by-spring matrix),
+        made on first use and kept: what :meth:`around` gathers from."""
         surface = self.surface
         if self._by_vertex is None:
             s = len(surface.pairs)
@@ -465,8 +465,13 @@ class TargetSprings:
                 ),
                 shape=(self.mesh.n_vertices, s),
             )
+        return surface, self._by_vertex
+
+    def around(self, free: np.ndarray) -> SpringNetwork:
+        """The springs a solve over the ``free`` vertices (bool per vertex) feels: the surface
+        springs with an end among them and the struts cast from them."""
+        surface, by_vertex = self.surface_by_vertex()
         vertices = np.flatnonzero(free)
-        by_vertex = self._by_vertex
         # The springs of each free vertex: its row of ``by_vertex``, gathered at once.
         starts = by_vertex.indptr[vertices]
         lengths = by_vertex.indptr[vertices + 1] - starts

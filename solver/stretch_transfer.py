@@ -482,6 +482,8 @@ class Transfer:
                 info.inverted_in_guess = int(np.count_nonzero(guess_inverted))
                 positions, inverted = guess, guess_inverted
                 if method == "stretch":
+                    if ahead is not None:  # what needs no struts, while they are cast
+                        setup.prepare_surface()
                     positions, inverted = self._equilibrium(
                         shape,
                         held,

@@ -166,6 +166,8 @@ class TargetSetup:
         self._whole: NetworkLengths | None = None
         self._frames_lock = threading.Lock()  # siblings of a Transfer may ask at once
         self._springs_lock = threading.Lock()
+        # The surface springs have a lock of their own: they are made while struts are cast.
+        self._surface_lock = threading.Lock()
         if self.options.frames == "local":
             self._frames = self.find_frames()
         cast_on = None
@@ -293,9 +295,15 @@ class TargetSetup:
         end among them and the struts cast from them), or every spring (None)."""
         if free is None:
             return self.whole_network
+        self.prepare_surface()
         with self._springs_lock:
             springs = self.target_springs.around(free)
         return self._lengths(springs)
+
+    def prepare_surface(self) -> None:
+        """Make the surface springs that :meth:`network` gathers from, ahead of it."""
+        with self._surface_lock:
+            self.target_springs.surface_by_vertex()
 
     @property
     def casting_prepared(self) -> bool:
