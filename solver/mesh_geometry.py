@@ -34,9 +34,13 @@ def spring_lengths(positions: np.ndarray, pairs: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("ij,ij->i", d, d))
 
 
-def vertex_normals(positions: np.ndarray, triangles: np.ndarray) -> np.ndarray:
-    """(n, 3) area-weighted unit vertex normals; zero for vertices without area around them."""
-    face = triangle_normals(positions, triangles)
+def vertex_normals(
+    positions: np.ndarray, triangles: np.ndarray, face: np.ndarray | None = None
+) -> np.ndarray:
+    """(n, 3) area-weighted unit vertex normals; zero for vertices without area around them.
+    ``face`` is :func:`triangle_normals` of the same triangles, when the caller has it."""
+    if face is None:
+        face = triangle_normals(positions, triangles)
     n = len(positions)
     corner = triangles.ravel()
     normals = np.stack(

@@ -209,17 +209,23 @@ def internal_pairs(
 
 
 def _inward_normals(
-    mesh: PolygonMesh, positions: np.ndarray, vertex_ids: np.ndarray, tris: np.ndarray
+    mesh: PolygonMesh,
+    positions: np.ndarray,
+    vertex_ids: np.ndarray,
+    tris: np.ndarray,
+    face: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Inward unit normals of ``vertex_ids`` over ``tris``, and where a part is inside out.
 
     Closed parts with negative signed volume have outward-facing triangles pointing in: their
-    rays are flipped so that they still go into the volume.
+    rays are flipped so that they still go into the volume. ``face`` is
+    :func:`triangle_normals` of ``(positions[vertex_ids], tris)``, when the caller has it.
     """
     n_parts, part_of = mesh.components
     pts = positions[vertex_ids]
-    face = triangle_normals(pts, tris)
-    inward = -vertex_normals(pts, tris)
+    if face is None:
+        face = triangle_normals(pts, tris)
+    inward = -vertex_normals(pts, tris, face)
     boundary = mesh.edges[mesh.edge_face_count == 1]
     open_part = np.zeros(n_parts, dtype=bool)
     open_part[part_of[boundary[:, 0]]] = True
@@ -419,10 +425,15 @@ class TargetSprings:
             # less through it, and so does building it (bench/bench_strut_casting.py times both
             # on whole meshes; both find the same hits).
             index = TriangleTree(self.positions, walls)
+            triangles = self.mesh.triangles
+            face = triangle_normals(self.positions, triangles)
             inward, flip = _inward_normals(
-                self.mesh, self.positions, np.arange(self.mesh.n_vertices), self.mesh.triangles
+                self.mesh, self.positions, np.arange(self.mesh.n_vertices), triangles, face
             )
-            self._casting = walls, index, (inward, flip, triangle_normals(self.positions, walls))
+            # Without polygons of over four corners the walls are the mesh's own triangles.
+            if not np.array_equal(walls, triangles):
+                face = triangle_normals(self.positions, walls)
+            self._casting = walls, index, (inward, flip, face)
         return self._casting
 
     def struts_from(self, vertices: np.ndarray) -> np.ndarray:

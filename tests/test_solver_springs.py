@@ -8,7 +8,7 @@ from procedural_meshes import icosphere, ngon_cylinder, tube
 from solver import ray_casting
 from solver.mesh_hierarchy import build_hierarchy
 from solver.mesh_topology import Polygons, polygon_mesh
-from solver.springs import BEND, EDGE, SHEAR, build_springs, internal_pairs
+from solver.springs import BEND, EDGE, SHEAR, TargetSprings, build_springs, internal_pairs
 
 
 def pair_set(network, kind):
@@ -88,6 +88,36 @@ def test_struts_never_join_separate_parts():
     struts = internal_pairs(mesh, v)
     _, part = mesh.components
     assert np.all(part[struts[:, 0]] == part[struts[:, 1]])
+
+
+@pytest.mark.parametrize(
+    "shape", ["cylinder with 40-gon caps", "inside-out sphere", "nested spheres"]
+)
+def test_struts_cast_a_region_at_a_time_are_those_cast_from_every_vertex_at_once(shape):
+    # A region's struts go through walls, a tree and normals made once and kept.
+    if shape == "cylinder with 40-gon caps":
+        v, faces = ngon_cylinder(40)
+        mesh = polygon_mesh(faces, len(v))
+    elif shape == "inside-out sphere":
+        v, f = icosphere(2)
+        mesh = polygon_mesh(f[:, ::-1].copy(), len(v))
+    else:
+        a, fa = icosphere(2)
+        v = np.vstack([a, 0.3 * a])
+        mesh = polygon_mesh(np.vstack([fa, fa + len(a)]), len(v))
+    springs = TargetSprings(mesh, v, bending=True, internal=True)
+    order = np.random.default_rng(3).permutation(len(v))
+    first = springs.struts_from(order[: len(v) // 3])
+    again = springs.struts_from(order)
+    expected = internal_pairs(mesh, v)
+    assert len(expected) >= 0.5 * len(v)
+
+    def rows(pairs):
+        return pairs[np.lexsort(pairs.T[::-1])]
+
+    np.testing.assert_array_equal(rows(again), rows(expected))
+    chosen = np.isin(expected[:, 0], order[: len(v) // 3])
+    np.testing.assert_array_equal(rows(first), rows(expected[chosen]))
 
 
 def test_struts_spread_from_a_coarse_cast_match_exact_casting():
