@@ -225,8 +225,7 @@ class TriangleTree:
         self.leaf_extent = float(np.median(diagonals)) if len(diagonals) else 0.0
         # Past the whole mesh's size a reach is as good as the full distance.
         self.extent = float(np.linalg.norm(top - bottom)) if len(self.faces) else 0.0
-        # Each triangle as a corner and its two edges from it, what every crossing test reads.
-        self.edges = (corners[:, 0], corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        self.edges = _edges_by_axis(corners)
 
 
 def first_hits(
@@ -252,8 +251,7 @@ def first_hits(
     origins = np.asarray(origins, dtype=np.float64)
     directions = np.asarray(directions, dtype=np.float64)
     if isinstance(index, TriangleGrid):
-        corners = index.positions[index.faces]
-        edges = (corners[:, 0], corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        edges = _edges_by_axis(index.positions[index.faces])
         return RayHits(*_walk(index, edges, origins, directions, max_distance, ignore_vertex))
     n_rays = len(origins)
     best_tri = np.full(n_rays, -1, dtype=np.int64)
@@ -281,7 +279,7 @@ def first_hits(
 
 def _walk(
     grid: TriangleGrid,
-    edges: tuple[np.ndarray, np.ndarray, np.ndarray],
+    edges: np.ndarray,
     origins: np.ndarray,
     directions: np.ndarray,
     max_distance: float,
@@ -300,7 +298,6 @@ def _walk(
         boundary = np.where(step > 0, cell + 1, cell)
         t_max = np.where(directions != 0, (boundary - local) * h * inv, np.inf)
         t_delta = np.where(directions != 0, h * np.abs(inv), np.inf)
-    v0, e1, e2 = edges
     # The rays still walking, compacted as rays finish.
     ray_id = np.arange(n_rays)
     o, d = origins, directions
@@ -309,7 +306,7 @@ def _walk(
         if own is not None:
             mine = np.any(grid.faces[tri] == own[which, None], axis=1)
             which, tri = which[~mine], tri[~mine]
-        t = _crossing(o[which], d[which], v0[tri], e1[tri], e2[tri])
+        t = _crossing(np.ascontiguousarray(o.T), d.T.copy(), edges, which, tri)
         ray = ray_id[which]
         ok = (t > 0) & (t <= max_distance) & (t <= best_t[ray])
         if ok.any():
@@ -338,7 +335,7 @@ def _walk(
 
 def _trace(
     tree: TriangleTree,
-    edges: tuple[np.ndarray, np.ndarray, np.ndarray],
+    edges: np.ndarray,
     origins: np.ndarray,
     directions: np.ndarray,
     max_distance: float,
@@ -356,15 +353,18 @@ def _trace(
     for depth in range(tree.depth + 1):
         if depth:  # step into both children
             ray = np.repeat(ray, 2)
-            node = (2 * np.repeat(node, 2)) | np.tile([0, 1], len(node))
+            children = np.empty(2 * len(node), dtype=np.int64)
+            children[0::2] = 2 * node
+            children[1::2] = children[0::2] + 1
+            node = children
         low, high = tree.boxes[depth]
         t_near = np.zeros(len(ray))
         t_far = np.full(len(ray), max_distance)
         with np.errstate(over="ignore"):  # FAR boxes go to infinity, as they should
             for axis in range(3):
-                scale, offset = inverse[axis][ray], shift[axis][ray]
-                t1 = low[axis][node] * scale - offset
-                t2 = high[axis][node] * scale - offset
+                scale, offset = inverse[axis].take(ray), shift[axis].take(ray)
+                t1 = low[axis].take(node) * scale - offset
+                t2 = high[axis].take(node) * scale - offset
                 np.maximum(t_near, np.minimum(t1, t2), out=t_near)
                 np.minimum(t_far, np.maximum(t1, t2), out=t_far)
         enters = t_near <= t_far
@@ -372,13 +372,13 @@ def _trace(
     which = np.repeat(ray, LEAF_SIZE)
     tri = tree.leaf_triangles[node].ravel()
     keep = tri >= 0
-    if own is not None:
-        keep &= np.all(tree.faces[np.maximum(tri, 0)] != own[which, None], axis=1)
     which, tri = which[keep], tri[keep]
-    v0, e1, e2 = edges
-    t = _crossing(origins[which], directions[which], v0[tri], e1[tri], e2[tri])
+    t = _crossing(np.ascontiguousarray(origins.T), directions.T.copy(), edges, which, tri)
     hit = (t > 0) & (t <= max_distance)
     which, tri, t = which[hit], tri[hit], t[hit]
+    if own is not None:  # on the few crossings, not on every triangle tested
+        mine = np.any(tree.faces[tri] == own[which, None], axis=1)
+        which, tri, t = which[~mine], tri[~mine], t[~mine]
     best_tri = np.full(n_rays, -1, dtype=np.int64)
     best_t = np.full(n_rays, np.inf)
     which, tri, t = _nearest(which, tri, t)
@@ -436,14 +436,25 @@ def _spread_bits(x: np.ndarray) -> np.ndarray:
     return x
 
 
+def _edges_by_axis(corners: np.ndarray) -> np.ndarray:
+    """(9, t) each triangle's first corner and its two edges from it, coordinate by coordinate
+    (x, y, z of the corner, of ``p1 - p0``, of ``p2 - p0``): what every crossing test reads,
+    in rows that gather and compute about twice as fast as columns of (t, 3) arrays."""
+    first = corners[:, 0]
+    return np.concatenate([first.T, (corners[:, 1] - first).T, (corners[:, 2] - first).T])
+
+
 def _crossing(
-    origin: np.ndarray, direction: np.ndarray, v0: np.ndarray, e1: np.ndarray, e2: np.ndarray
+    origins: np.ndarray, directions: np.ndarray, edges: np.ndarray, ray: np.ndarray, tri: np.ndarray
 ) -> np.ndarray:
-    """Ray parameter of the crossing with each triangle (Moller-Trumbore), -1 where it misses."""
-    ox, oy, oz = (origin - v0).T
-    dx, dy, dz = direction.T
-    ax, ay, az = e1.T
-    bx, by, bz = e2.T
+    """Ray parameter of the crossing of ray ``ray[k]`` with triangle ``tri[k]`` (Moller-Trumbore),
+    -1 where it misses. ``origins`` and ``directions`` are (3, r), ``edges`` from
+    :func:`_edges_by_axis`."""
+    # ``take``, not fancy indexing: the same gather at a fraction of the time.
+    vx, vy, vz, ax, ay, az, bx, by, bz = edges.take(tri, axis=1)
+    ox, oy, oz = origins.take(ray, axis=1)
+    ox, oy, oz = ox - vx, oy - vy, oz - vz
+    dx, dy, dz = directions.take(ray, axis=1)
     px, py, pz = dy * bz - dz * by, dz * bx - dx * bz, dx * by - dy * bx
     det = ax * px + ay * py + az * pz
     ok = np.abs(det) > 1e-30
