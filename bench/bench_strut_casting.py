@@ -33,7 +33,8 @@ from solver import Transfer, ray_casting, springs  # noqa: E402
 
 
 def recorded_casts(source: np.ndarray, target: np.ndarray, faces) -> list[tuple]:
-    """The (positions, triangles, origins, directions, limit, own) of each cast of a setup."""
+    """The (positions, triangles, origins, directions, limit, own) of each cast that the
+    whole spring network of a pair makes (``Transfer.springs``)."""
     casts = []
     cast = springs.first_hits
 
@@ -43,7 +44,7 @@ def recorded_casts(source: np.ndarray, target: np.ndarray, faces) -> list[tuple]
 
     springs.first_hits = record
     try:
-        Transfer(source, target, faces)
+        Transfer(source, target, faces).springs  # noqa: B018  (built on first use)
     finally:
         springs.first_hits = cast
     return casts
@@ -83,7 +84,10 @@ def main() -> int:
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, source, target, faces in meshes():
-        for pts, tris, origins, directions, limit, own in recorded_casts(source, target, faces):
+        casts = recorded_casts(source, target, faces)
+        if not casts:
+            raise SystemExit(f"{name}: no struts were cast; nothing to time")
+        for pts, tris, origins, directions, limit, own in casts:
             seconds = {label: [] for label in structures}
             hits = {}
             chosen = type(ray_casting.triangle_index(pts, tris)).__name__
