@@ -3,6 +3,7 @@
 
     python bench/accuracy_groups.py --out A.json [--root DIR] [--groups units poses ...]
     python bench/accuracy_groups.py --compare BEFORE.json AFTER.json   # the table
+    python bench/accuracy_groups.py --out A.json --dead-zone 5 10       # other frame constants
 
 Each case is solved by the stretch transfer and by its own start, the deformation-gradient
 transfer in the target's frames (``method="local_deformation_gradient"``); ``rel`` is written
@@ -28,6 +29,8 @@ import statistics
 import sys
 from pathlib import Path
 
+from solver_overrides import add_frame_options, apply_frame_options
+
 HERE = Path(__file__).resolve().parent
 GROUPS = ("units", "poses", "xexpr", "xpose", "control", "composed", "ratio", "ict", "tubes")
 UNITS = ("mouth-open", "mouth-corner-puller", "eyebrows-left-extern-up", "eye-left-closure")
@@ -50,12 +53,14 @@ def cases_of(group: str):
     }[group]()
 
 
-def measure(root: str, groups, out: str) -> None:
+def measure(root: str, groups, out: str, args: argparse.Namespace) -> None:
     sys.path.insert(0, str(Path(root).resolve()))
     import solver  # noqa: F401  (before cases.py puts this checkout's own root first)
 
     sys.path.insert(1, str(HERE))
     from solver import Transfer
+
+    apply_frame_options(args)
 
     rows = {}
     for group in groups:
@@ -118,11 +123,12 @@ def main() -> None:
     parser.add_argument("--groups", nargs="+", choices=GROUPS, default=list(GROUPS))
     parser.add_argument("--out", help="write every case's figures here (JSON)")
     parser.add_argument("--compare", nargs=2, metavar=("BEFORE", "AFTER"))
+    add_frame_options(parser)
     args = parser.parse_args()
     if args.compare:
         compare(*args.compare)
     elif args.out:
-        measure(args.root, args.groups, args.out)
+        measure(args.root, args.groups, args.out, args)
     else:
         parser.error("give --out (to measure) or --compare BEFORE AFTER")
 

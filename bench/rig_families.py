@@ -4,6 +4,7 @@
     python bench/rig_families.py                 # every case: this version against Sumner's
     python bench/rig_families.py --targets 1     # one body only (a quick look)
     python bench/rig_families.py --joint-reach 0 --out FILE   # another joint reach
+    python bench/rig_families.py --dead-zone 5 10 --out FILE  # another dead zone
 
 Target rest poses no data set here has (sitting, forearms crossed, an arm overhead, arms 30 and
 60 degrees below horizontal, the torso twisted 45 degrees, the head tilted to a shoulder) and
@@ -29,6 +30,7 @@ import time
 from pathlib import Path
 
 from cases import Rig
+from solver_overrides import add_frame_options, apply_frame_options
 
 RESULTS = Path(__file__).resolve().parent / "results" / "rig_families.md"
 # The elbows' hinge in the rest pose (perpendicular to the arm in the body's plane): the axis
@@ -151,14 +153,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--targets", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--out", default=str(RESULTS))
-    parser.add_argument(
-        "--joint-reach", type=float, help="solver.chained_frames.JOINT_REACH for this run"
-    )
+    add_frame_options(parser)
     args = parser.parse_args()
-    from solver import Transfer, chained_frames
+    from solver import Transfer
 
-    if args.joint_reach is not None:
-        chained_frames.JOINT_REACH = args.joint_reach
+    apply_frame_options(args)
 
     rows = []
     for case in family_cases(targets=tuple(args.targets)):
