@@ -83,3 +83,35 @@ def test_the_region_found_beside_the_gradient_transfer_gives_the_answer_found_af
     monkeypatch.setattr(failing.setup, "ambiguity", broken)
     with pytest.raises(FloatingPointError, match="ambiguity failed"):
         failing.solve(shape)
+
+
+def test_a_solve_that_fails_while_the_walls_are_made_leaves_no_thread_and_no_trace(monkeypatch):
+    """The struts' walls are made on a second thread from a solve's entry: a solve that fails
+    before its springs leaves no thread running, and the next solve's answer is a fresh
+    Transfer's."""
+    import threading
+
+    case = rippled_tube_case(2000)
+    shape = case.source_deformed
+    fresh = Transfer(case.source_rest, case.target_rest, case.faces).solve(shape)
+    t = Transfer(case.source_rest, case.target_rest, case.faces)
+    made = threading.Event()
+    prepare_casting = t.setup.prepare_casting
+
+    def slow_walls():
+        prepare_casting()
+        made.set()
+
+    def broken(*args, **kwargs):
+        raise FloatingPointError("measuring failed")
+
+    monkeypatch.setattr(t.setup, "prepare_casting", slow_walls)
+    monkeypatch.setattr(t.setup, "measure_source", broken)
+    threads = threading.active_count()
+    with pytest.raises(FloatingPointError, match="measuring failed"):
+        t.solve(shape)
+    assert made.is_set(), "the failed solve returned before its walls thread ended"
+    assert threading.active_count() <= threads
+    monkeypatch.undo()
+    again = t.solve(shape)
+    assert np.array_equal(again.positions, fresh.positions)
