@@ -298,15 +298,16 @@ def _walk(
         boundary = np.where(step > 0, cell + 1, cell)
         t_max = np.where(directions != 0, (boundary - local) * h * inv, np.inf)
         t_delta = np.where(directions != 0, h * np.abs(inv), np.inf)
-    # The rays still walking, compacted as rays finish.
+    # The rays still walking, compacted as rays finish; origins and directions by axis, as
+    # the crossing test reads them.
     ray_id = np.arange(n_rays)
-    o, d = origins, directions
+    o, d = origins.T.copy(), directions.T.copy()
     while len(ray_id):
         which, tri = grid.candidates_in(cell)
         if own is not None:
             mine = np.any(grid.faces[tri] == own[which, None], axis=1)
             which, tri = which[~mine], tri[~mine]
-        t = _crossing(np.ascontiguousarray(o.T), d.T.copy(), edges, which, tri)
+        t = _crossing(o, d, edges, which, tri)
         ray = ray_id[which]
         ok = (t > 0) & (t <= max_distance) & (t <= best_t[ray])
         if ok.any():
@@ -327,7 +328,7 @@ def _walk(
         going = (best_t[ray_id] >= t_exit) & (t_exit <= max_distance) & inside
         if not going.all():
             ray_id, cell, t_max = ray_id[going], cell[going], t_max[going]
-            t_delta, step, o, d = t_delta[going], step[going], o[going], d[going]
+            t_delta, step, o, d = t_delta[going], step[going], o[:, going], d[:, going]
             if own is not None:
                 own = own[going]
     return best_tri, best_t
