@@ -262,15 +262,13 @@ def _cast_struts(
     _, part_of = mesh.components
     pts = positions[vertex_ids]
     part = part_of[vertex_ids]
+    walls = tris if walls is None else walls
     if normals is None:
         inward, flip = _inward_normals(mesh, positions, vertex_ids, tris)
-        tris = tris if walls is None else walls
-        face = triangle_normals(pts, tris)
-    else:
-        inward, flip, face = normals
-        tris = tris if walls is None else walls
+        normals = inward, flip, triangle_normals(pts, walls)
+    inward, flip, face = normals
     used = np.zeros(len(pts), dtype=bool)
-    used[tris.ravel()] = True
+    used[walls.ravel()] = True
     casting = used & (np.linalg.norm(inward, axis=1) > 0)
     if rays_from is not None:
         chosen = np.zeros(len(pts), dtype=bool)
@@ -280,18 +278,18 @@ def _cast_struts(
     if len(rays) == 0 or limit <= 0:
         return np.zeros((0, 2), dtype=np.int64), np.zeros(0)
     if index is None:
-        index = triangle_index(pts, tris)
+        index = triangle_index(pts, walls)
     hits = first_hits(index, pts[rays], inward[rays], limit, ignore_vertex=rays)
     ok = hits.triangle >= 0
     rays, tri, dist = rays[ok], hits.triangle[ok], hits.distance[ok]
     unit_face = face[tri] / np.maximum(np.linalg.norm(face[tri], axis=1), 1e-300)[:, None]
     facing = np.einsum("ij,ij->i", unit_face, inward[rays])
     facing[flip[part[rays]]] *= -1.0  # flipped parts have flipped face normals too
-    ok = (facing >= cos_limit) & (part[tris[tri, 0]] == part[rays])
+    ok = (facing >= cos_limit) & (part[walls[tri, 0]] == part[rays])
     rays, tri, dist = rays[ok], tri[ok], dist[ok]
     hit_point = pts[rays] + dist[:, None] * inward[rays]
-    gap = np.linalg.norm(pts[tris[tri]] - hit_point[:, None, :], axis=2)
-    partner = tris[tri, np.argmin(gap, axis=1)]
+    gap = np.linalg.norm(pts[walls[tri]] - hit_point[:, None, :], axis=2)
+    partner = walls[tri, np.argmin(gap, axis=1)]
     return vertex_ids[np.stack([rays, partner], axis=1)], dist
 
 
@@ -444,13 +442,12 @@ class TargetSprings:
         if len(new):
             self._partner[new] = -1
             walls, index, normals = self.casting_walls()
-            diagonal = float(np.linalg.norm(np.ptp(self.positions, axis=0)))
             pairs, _ = _cast_struts(
                 self.mesh,
                 self.positions,
                 np.arange(self.mesh.n_vertices),
                 self.mesh.triangles,
-                diagonal,
+                index.extent,  # the mesh's diagonal, as internal_pairs' longest strut
                 np.cos(np.radians(60.0)),
                 walls=walls,
                 index=index,

@@ -418,15 +418,14 @@ class Transfer:
         info.degenerate_triangles = int(np.count_nonzero(~setup.triangle_valid))
         info.loose_vertices = int(setup.loose.sum())
 
-        # What the struts are cast against does not depend on the shape: it is made on the
-        # other core while this one measures the shape.
+        # A solve over a region of the springs casts struts from it. What they are cast
+        # against does not depend on the shape: it is made on the other core while this one
+        # measures the shape.
+        over_region = (
+            method == "stretch" and ratio != 0.0 and setup.options.equilibrium != "everywhere"
+        )
         walls_ahead = None
-        if (
-            method == "stretch"
-            and ratio != 0.0
-            and setup.options.equilibrium != "everywhere"
-            and not setup.casting_prepared
-        ):
+        if over_region and not setup.casting_prepared:
             walls_ahead = _InBackground(setup.prepare_casting)
         local = method in _LOCAL_METHODS or (
             method == "stretch" and setup.options.frames == "local"
@@ -462,7 +461,7 @@ class Transfer:
             # The springs' region and its struts need only the shape: they are found on the
             # other core while the gradient transfer factorises and solves.
             ahead = None
-            if method == "stretch" and setup.options.equilibrium != "everywhere":
+            if over_region:
                 ahead = _InBackground(self._region_and_struts, shape, held)
             try:
                 t0 = time.perf_counter()
