@@ -30,7 +30,7 @@ space. ``S`` and ``T`` are the meshes' Basis keys (or their vertices when they h
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
@@ -130,6 +130,7 @@ __all__ = [
     "remove_temporary_files",
     "save_with_caches",
     "set_landmark",
+    "set_landmarks",
     "set_ratio",
     "signals_held",
     "start_solve_processes",
@@ -475,6 +476,16 @@ def set_landmark(
     Returns the groups' name. Bad indices raise :class:`BadOptionError` before anything is
     written; a changed landmark makes the next transfer bind the target again."""
     return landmark_writer.set_landmark(source, target, name, source_vertices, target_vertices)
+
+
+def set_landmarks(
+    source: bpy.types.Object,
+    target: bpy.types.Object,
+    landmarks: Mapping[str, tuple[Sequence[int], Sequence[int]]],
+) -> list[str]:
+    """:func:`set_landmark` for every ``name: (source_vertices, target_vertices)`` of
+    ``landmarks``, all checked before any is written. Returns the groups' names."""
+    return landmark_writer.set_landmarks(source, target, landmarks)
 
 
 def transfer_all_problem(

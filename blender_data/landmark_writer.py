@@ -9,7 +9,7 @@ the transfer, the panel and a ``.blend`` saved for a farm then see the same land
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import bpy
 import numpy as np
@@ -50,21 +50,35 @@ def set_landmark(
     a vertex group of that name on each (weight 1), replacing the vertices of a group of that
     name. Returns the group's name: ``name``, with :data:`LANDMARK_PREFIX` before it unless it
     starts so. Every index is checked before anything is written."""
+    return set_landmarks(source, target, {name: (source_vertices, target_vertices)})[0]
+
+
+def set_landmarks(
+    source: bpy.types.Object,
+    target: bpy.types.Object,
+    landmarks: Mapping[str, tuple[Sequence[int], Sequence[int]]],
+) -> list[str]:
+    """:func:`set_landmark` for each of ``landmarks`` (name: (source vertices, target
+    vertices)), every one checked before any is written. Returns the groups' names."""
     require_mesh(source, "source")
     require_mesh(target, "target")
-    if source == target:
-        raise BadOptionError(f"Landmark '{name}': the source and the target are one object")
-    if not isinstance(name, str) or not name.strip():
-        raise BadOptionError(f"Landmark: expected a name, got {name!r}")
-    group_name = name if name.startswith(LANDMARK_PREFIX) else LANDMARK_PREFIX + name
-    if len(group_name) > 63:  # Blender cuts longer names, and the two could then differ
-        raise BadOptionError(f"Landmark '{group_name}': a name of at most 63 characters")
-    ids = {
-        ob: _vertex_ids(ob, v, group_name)
-        for ob, v in ((source, source_vertices), (target, target_vertices))
-    }
-    for ob, members in ids.items():
-        group = ob.vertex_groups.get(group_name) or ob.vertex_groups.new(name=group_name)
-        group.remove(list(range(len(ob.data.vertices))))
-        group.add(members, 1.0, "REPLACE")
-    return group_name
+    checked = []
+    for name, (source_vertices, target_vertices) in landmarks.items():
+        if source == target:
+            raise BadOptionError(f"Landmark '{name}': the source and the target are one object")
+        if not isinstance(name, str) or not name.strip():
+            raise BadOptionError(f"Landmark: expected a name, got {name!r}")
+        group_name = name if name.startswith(LANDMARK_PREFIX) else LANDMARK_PREFIX + name
+        if len(group_name) > 63:  # Blender cuts longer names, and the two could then differ
+            raise BadOptionError(f"Landmark '{group_name}': a name of at most 63 characters")
+        ids = {
+            ob: _vertex_ids(ob, v, group_name)
+            for ob, v in ((source, source_vertices), (target, target_vertices))
+        }
+        checked.append((group_name, ids))
+    for group_name, ids in checked:
+        for ob, members in ids.items():
+            group = ob.vertex_groups.get(group_name) or ob.vertex_groups.new(name=group_name)
+            group.remove(list(range(len(ob.data.vertices))))
+            group.add(members, 1.0, "REPLACE")
+    return [group_name for group_name, _ in checked]

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -35,6 +36,17 @@ def _worker_count(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {value}")
     return value
+
+
+def _landmark_file(text: str) -> dict:
+    path = Path(text)
+    try:
+        content = path.read_text(encoding="utf-8")
+        return json.loads(content, object_pairs_hook=job_files.fields_once(path))
+    except (OSError, UnicodeDecodeError) as error:
+        raise argparse.ArgumentTypeError(f"cannot read '{text}': {error}") from None
+    except (ValueError, job_files.JobError) as error:
+        raise argparse.ArgumentTypeError(f"'{text}' is not JSON: {error}") from None
 
 
 def add_option(group, option) -> None:
@@ -73,9 +85,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="batch.py",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description=(
-            "Transfer shape keys, poses and animation from a source mesh onto targets with the "
-            "same topology,\nheadless. Under Blender: blender --background scene.blend --python "
-            "batch.py -- OPTIONS.\nUnder the bpy module: python batch.py scene.blend OPTIONS."
+            "Transfer shape keys, poses and animation from a source mesh onto targets of its "
+            "topology\n(or of their own, with --other-topology), headless. Under Blender:\n"
+            "blender --background scene.blend --python batch.py -- OPTIONS.\n"
+            "Under the bpy module: python batch.py scene.blend OPTIONS."
         ),
         epilog=(
             "Nothing is written unless everything asked for succeeded. The input .blend is changed "
@@ -98,6 +111,13 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         metavar="NAME",
         help="one or more target meshes: --target A B, or --target A --target B",
+    )
+    what.add_argument(
+        "--landmarks",
+        type=_landmark_file,
+        metavar="FILE.json",
+        help="landmarks for targets of their own topology, as vertex indices: "
+        f"{job_files.LANDMARKS_HELP}; written as Landmark vertex groups on both meshes",
     )
     keys = parser.add_argument_group("what to transfer (one of these, and/or --frames)")
     choice = keys.add_mutually_exclusive_group()
@@ -297,4 +317,8 @@ def check_run_request(args: argparse.Namespace) -> argparse.Namespace:
         raise BatchError(EXIT_USAGE, "a target is named twice")
     if args.source in args.target:
         raise BatchError(EXIT_USAGE, f"'{args.source}' is both the source and a target")
+    if args.landmarks is not None:
+        problem = job_files.landmark_problem(args.landmarks, args.target)
+        if problem:
+            raise BatchError(EXIT_USAGE, f"--landmarks: {problem}")
     return args

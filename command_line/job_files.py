@@ -79,12 +79,17 @@ TASK_FIELDS: dict[str, str] = {
     "as_shape_keys": "flag",
     "cache_dir": "path",
     **{option.name: _FIELD_OF_KIND[option.kind] for option in TRANSFER_OPTIONS},
+    "landmarks": "landmarks",
     "output": "path",
     "report": "path",
 }
 REQUIRED_FIELDS = ("scene", "source", "target", "output")
 # A report is JSON: any other name is taken for a file the user meant to keep.
 REPORT_SUFFIX = ".json"
+# A run's landmarks (targets of their own topology): per target, per landmark, the source's
+# and the target's vertex indices. A job task holds the table itself; the command line's
+# --landmarks names a JSON file holding it.
+LANDMARKS_HELP = '{"TARGET": {"NAME": {"source": [INDICES], "target": [INDICES]}}}'
 # batch.py spells the key name option --name (the task's own "name" is its name in the job).
 OPTION_OF_FIELD = {"key_name": "name"}
 
@@ -184,13 +189,13 @@ def load_job(path: str | os.PathLike) -> Job:
     except (OSError, UnicodeDecodeError) as error:
         raise JobError(f"cannot read the job file '{path}': {error}", missing=True) from None
     try:
-        data = json.loads(text, object_pairs_hook=_fields_once(path))
+        data = json.loads(text, object_pairs_hook=fields_once(path))
     except json.JSONDecodeError as error:
         raise JobError(f"{path.name}: not JSON: {error}") from None
     return parse_job(data, path)
 
 
-def _fields_once(path: Path):
+def fields_once(path: Path):
     """A JSON object hook that refuses a field given twice (JSON keeps the last silently)."""
 
     def fields(pairs: list[tuple[str, Any]]) -> dict:
@@ -379,6 +384,13 @@ def _parse_task(raw: Any, index: int, path: Path) -> JobTask:
         problem = _type_problem(TASK_FIELDS[key], value, option.choice_names if option else ())
         if problem:
             raise JobError(f'{where}: "{key}" {problem}, got {json.dumps(value)}')
+    if "landmarks" in fields:
+        targets = fields["target"]
+        problem = landmark_problem(
+            fields["landmarks"], [targets] if isinstance(targets, str) else targets
+        )
+        if problem:
+            raise JobError(f'{where}: "landmarks": {problem}')
     if fields.get("replace") is False:
         raise JobError(
             f'{where}: "replace": false is not possible in a job: a task replaces the keys it '
@@ -402,6 +414,8 @@ def _type_problem(kind: str, value: Any, choices: tuple[str, ...] = ()) -> str |
             return None
         ok = isinstance(value, list) and value and all(isinstance(v, str) and v for v in value)
         return None if ok else "must be a name or a non-empty list of names"
+    if kind == "landmarks":
+        return None if isinstance(value, dict) and value else f"must be {LANDMARKS_HELP}"
     if kind == "frames":
         try:
             frame_range(value)
@@ -409,6 +423,40 @@ def _type_problem(kind: str, value: Any, choices: tuple[str, ...] = ()) -> str |
             return f"must be {FRAMES_HELP} or [FIRST, LAST] ({error})"
         return None
     raise AssertionError(kind)
+
+
+def landmark_problem(table: Any, targets: list[str]) -> str | None:
+    """What is wrong with a landmark table (:data:`LANDMARKS_HELP`) for a run onto
+    ``targets``, in a phrase, or None. A landmark's name means one feature of the source, so
+    it names the same source vertices for every target. The indices' range is checked once
+    the meshes are read."""
+    if not isinstance(table, dict) or not table:
+        return f"expected {LANDMARKS_HELP}"
+    sources: dict[str, list] = {}
+    for target, marks in table.items():
+        if target not in targets:
+            return f"'{target}' is not a target of this run ({', '.join(targets)})"
+        if not isinstance(marks, dict) or not marks:
+            return f"'{target}': expected landmarks by name, got {json.dumps(marks)}"
+        for name, mark in marks.items():
+            where = f"'{target}', landmark '{name}'"
+            if not name.strip():
+                return f"'{target}': a landmark needs a name"
+            if not isinstance(mark, dict) or set(mark) != {"source", "target"}:
+                return f'{where}: expected {{"source": [INDICES], "target": [INDICES]}}'
+            for side in ("source", "target"):
+                ids = mark[side]
+                whole = (
+                    isinstance(ids, list)
+                    and ids
+                    and all(isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in ids)
+                )
+                if not whole:
+                    return f"{where}: {side} must be a non-empty list of vertex indices (0 or more)"
+            first = sources.setdefault(name, sorted(set(mark["source"])))
+            if first != sorted(set(mark["source"])):
+                return f"landmark '{name}' names other source vertices for '{target}'"
+    return None
 
 
 FRAMES_HELP = 'FIRST-LAST like "1-48" (frames may be negative: "-5--1"), or one frame'

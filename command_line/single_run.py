@@ -103,6 +103,13 @@ class BatchRun:
             self.find_object(args.deformed, "deformed source") if args.deformed else None
         )
         api.check_targets(self.source, self.targets, self.deformed, options=self.transfer_options)
+        # Landmarks become the vertex groups a transfer reads (and the output keeps); nothing
+        # is saved unless the whole run succeeds.
+        for target in self.targets:
+            marks = (args.landmarks or {}).get(target.name)
+            if marks:
+                pairs = {name: (m["source"], m["target"]) for name, m in marks.items()}
+                api.set_landmarks(self.source, target, pairs)
         if args.key or args.keys or args.all_keys:
             api.matching_shape_keys(self.source, args.key or args.keys)
         if args.frames:

@@ -69,6 +69,7 @@ API_SECTIONS = {
         "check_frames",
         "landmark_groups",
         "set_landmark",
+        "set_landmarks",
         "check_output_paths",
         "check_cache_paths",
     ],

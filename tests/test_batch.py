@@ -235,6 +235,56 @@ def test_other_topology_puts_a_key_on_a_target_of_its_own_mesh(bpy_module, scene
     assert (moved < 1e-6).mean() > 0.2  # what the smile leaves still stays still
 
 
+# HeroRemeshed is Hero subdivided: its first vertices are Hero's, and so the Base's same ones.
+LANDMARKS = {"HeroRemeshed": {"Chin": {"source": [3], "target": [3]},
+                              "Crown": {"source": [250, 251], "target": [250, 251]},
+                              "LandmarkNape": {"source": [400], "target": [400]}}}  # fmt: skip
+
+
+def test_landmarks_from_a_file_are_written_as_groups_and_read_by_the_transfer(
+    bpy_module, api, scene_file, tmp_path
+):
+    out, marks = tmp_path / "out.blend", tmp_path / "marks.json"
+    marks.write_text(json.dumps(LANDMARKS))
+    arguments = ("--source", "Base", "--target", "HeroRemeshed", "--key", "Smile")
+    succeeded(run_batch(scene_file, *arguments, "--other-topology", "--landmarks", marks,
+                        "--output", out))  # fmt: skip
+    import blender_scenes
+
+    objects = open_blend(bpy_module, out)
+    source, target = objects["Base"], objects["HeroRemeshed"]
+    assert api.landmark_groups(source, target) == ["LandmarkChin", "LandmarkCrown", "LandmarkNape"]
+    for ob in (source, target):
+        group = ob.vertex_groups["LandmarkCrown"]
+        members = [v.index for v in ob.data.vertices if group.index in [g.group for g in v.groups]]
+        assert members == [250, 251]
+    by_file = blender_scenes.key_positions(target, "Smile")
+    # The same landmarks set through the API, on the scene as it was: the same key, bitwise.
+    objects = open_blend(bpy_module, scene_file)
+    source, target = objects["Base"], objects["HeroRemeshed"]
+    pairs = {k: (m["source"], m["target"]) for k, m in LANDMARKS["HeroRemeshed"].items()}
+    api.set_landmarks(source, target, pairs)
+    api.transfer_shape_key(source, "Smile", target, other_topology=True)
+    assert np.array_equal(blender_scenes.key_positions(target, "Smile"), by_file)
+    objects = open_blend(bpy_module, scene_file)  # and without them, another key
+    api.transfer_shape_key(objects["Base"], "Smile", objects["HeroRemeshed"], other_topology=True)
+    assert not np.array_equal(
+        blender_scenes.key_positions(objects["HeroRemeshed"], "Smile"), by_file
+    )
+
+
+def test_landmarks_beyond_the_mesh_are_refused_by_name_and_nothing_written(scene_file, tmp_path):
+    marks = tmp_path / "marks.json"
+    marks.write_text(json.dumps({"HeroRemeshed": {"Chin": {"source": [3], "target": [10**6]}}}))
+    result = run_batch(scene_file, "--source", "Base", "--target", "HeroRemeshed", "--key",
+                       "Smile", "--other-topology", "--landmarks", marks, "--output",
+                       tmp_path / "out.blend")  # fmt: skip
+    assert result.returncode == 2, result.stdout + result.stderr
+    (line,) = error_lines(result)
+    assert "Landmark 'LandmarkChin': 'HeroRemeshed' has vertices 0 to" in line, line
+    assert only_files(tmp_path) == {"marks.json"}
+
+
 def test_no_temporary_file_name_is_printed(scene_file, tmp_path):
     result = succeeded(
         run_batch(scene_file, *HEADS, "--key", "Puff", "--output", tmp_path / "o.blend")

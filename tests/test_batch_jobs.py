@@ -366,3 +366,20 @@ def test_blenders_own_command_runs_a_task_in_the_blender_it_is_installed_in(
         extension.command_line.program.command(["--job", str(job), "--task", "nobody", "--quiet"])
         == 2
     )
+
+
+def test_a_tasks_landmarks_are_written_as_the_groups_a_command_lines_file_writes(
+    job_folder, bpy_module
+):
+    marks = {"Villain": {"Chin": {"source": [3, 9], "target": [3, 9]}}}
+    task = {**THREE_TASKS[1], "name": "marked", "landmarks": marks, "output": "out/marked.blend"}
+    succeeded(run_batch("--job", write_job(job_folder, [task], "marked.json"), "--task", "marked"))
+    objects = open_blend(bpy_module, job_folder / "out" / "marked.blend")
+    for ob in (objects["Base"], objects["Villain"]):
+        group = ob.vertex_groups["LandmarkChin"]
+        members = [v.index for v in ob.data.vertices if group.index in [g.group for g in v.groups]]
+        assert members == [3, 9]
+    task["landmarks"] = {"Villain": {"Chin": {"source": [3], "target": [5000]}}}
+    result = run_batch("--job", write_job(job_folder, [task], "marked.json"), "--task", "marked")
+    assert result.returncode == 2, result.stdout + result.stderr
+    assert "'Villain' has vertices 0 to" in error_lines(result)[0]

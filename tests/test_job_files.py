@@ -59,7 +59,44 @@ BAD_JOBS = {  # tasks, what the one line says
          task("b", frames="1-2", output="other/shot.blend", cache_dir="out")],
         "both write point caches named 'shot.*.pc2'",
     ),
+    "landmarks not a table": ([task("a", landmarks=[[0], [1]])], '"landmarks" must be {"TARGET"'),
+    "landmarks for another target": (
+        [task("a", landmarks={"Villain": {"Chin": {"source": [0], "target": [1]}}})],
+        "\"landmarks\": 'Villain' is not a target of this run (Hero)",
+    ),
+    "a landmark index negative": (
+        [task("a", landmarks={"Hero": {"Chin": {"source": [-1], "target": [1]}}})],
+        "landmark 'Chin': source must be a non-empty list of vertex indices",
+    ),
+    "a landmark without its target side": (
+        [task("a", landmarks={"Hero": {"Chin": {"source": [0]}}})],
+        "landmark 'Chin': expected {\"source\": [INDICES], \"target\": [INDICES]}",
+    ),
+    "one landmark, two features of the source": (
+        [task("a", target=["Hero", "Hero2"],
+              landmarks={"Hero": {"Chin": {"source": [0], "target": [1]}},
+                         "Hero2": {"Chin": {"source": [5], "target": [1]}}})],
+        "landmark 'Chin' names other source vertices for 'Hero2'",
+    ),
 }  # fmt: skip
+
+
+def test_good_landmarks_load_and_read_the_same_from_a_command_line_file(tmp_path):
+    marks = {"Hero": {"Chin": {"source": [3, 4], "target": [7]}}}
+    job = job_files.load_job(write(tmp_path, [task("a", landmarks=marks)]))
+    assert job.tasks[0].fields["landmarks"] == marks
+    from command_line.arguments import parse_arguments
+
+    path = tmp_path / "marks.json"
+    path.write_text(json.dumps(marks))
+    given = ["heads.blend", "--source", "Base", "--target", "Hero", "--all-keys"]
+    args = parse_arguments([*given, "--output", "o.blend", "--landmarks", str(path)])
+    assert args.landmarks == marks
+    path.write_text('{"Hero": {"Chin": {"source": [3], "target": [7]}, "Chin": {}}}')
+    from command_line.exit_codes import BatchError
+
+    with pytest.raises(BatchError, match='the field "Chin" is given twice'):
+        parse_arguments([*given, "--output", "o.blend", "--landmarks", str(path)])
 
 
 @pytest.mark.parametrize("case", BAD_JOBS, ids=list(BAD_JOBS))
