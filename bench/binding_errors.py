@@ -1,0 +1,89 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""How far our binding of a target of its own topology lies from the data's own.
+
+    python bench/binding_errors.py [--vertices 800]
+
+Needs the ``bpy`` module (Blender decimates the coarse targets). For each proxy of
+``makehuman_difftopo_dev.npz`` and for the proxy decimated to about ``--vertices`` vertices,
+each target vertex is bound to the source's surface by ``find_correspondence`` (the product's
+binding) and by the data's stored binding (a proxy vertex's three base-mesh vertices and
+weights; a coarse vertex through its closest point on the proxy), both read on the source at
+rest. Prints the distance between the two points (source units, decimetres) over all vertices,
+on the vertices each case moves (at least a quarter of its largest motion), and the mean of
+the gap by height band: a gap that grows with height is a stretch of the fit along the body,
+which the expressions, moving a few vertices of the face, feel most.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+
+import numpy as np
+from other_topology_targets import DATA, Blender, coarse_references, polygons_of
+
+from solver import Polygons
+from solver.mesh_topology import polygon_mesh
+from solver.surface_correspondence import closest_points, find_correspondence
+
+
+def stored_points(data, group: str, source: np.ndarray, proxy_vertices: np.ndarray, weights):
+    """The source points the data's binding gives ``proxy_vertices`` (k, 3) with ``weights``."""
+    ids, bound = data[f"{group}_ref_vIdxs"], data[f"{group}_weights"].astype(np.float64)
+    points = np.zeros((len(proxy_vertices), 3))
+    for k in range(proxy_vertices.shape[1]):
+        v = proxy_vertices[:, k]
+        points += weights[:, k : k + 1] * np.einsum("vj,vjc->vc", bound[v], source[ids[v]])
+    return points
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--vertices", type=int, default=800)
+    args = parser.parse_args()
+    data = np.load(DATA / "makehuman_difftopo_dev.npz")
+    source = data["S"].astype(np.float64)
+    faces = Polygons(data["base_poly_sizes"], data["base_poly_indices"])
+    source_triangles = polygon_mesh(faces, len(source)).triangles
+    names = [str(n) for n in data["deform_names"]]
+    blender = Blender()
+    for group in (str(g) for g in data["group_names"]):
+        proxy = data[f"{group}_T"].astype(np.float64)
+        polys = polygons_of(data[f"{group}_poly_sizes"], data[f"{group}_poly_indices"])
+        proxy_triangles = data[f"{group}_faces_tri"]
+        references = data[f"{group}_GT"].astype(np.float64)
+        coarse, coarse_polys = blender.decimate(proxy, polys, args.vertices)
+        sizes = np.array([len(p) for p in coarse_polys])
+        coarse_faces = Polygons(sizes, np.concatenate(coarse_polys).astype(np.int64))
+        _, on, weights = closest_points(coarse, proxy, proxy_triangles)
+        every = np.arange(len(proxy))[:, None]
+        targets = {
+            "proxy": (proxy, proxy_triangles, list(references),
+                      stored_points(data, group, source, every, np.ones((len(proxy), 1)))),
+            "coarse": (coarse, polygon_mesh(coarse_faces, len(coarse)).triangles,
+                       coarse_references(coarse, proxy, proxy_triangles, references),
+                       stored_points(data, group, source, proxy_triangles[on], weights)),
+        }  # fmt: skip
+        for size, (target, triangles, shapes, truth) in targets.items():
+            ours = find_correspondence(source, source_triangles, target, triangles).binding
+            gap = ours.read(source) - truth
+            distance = np.linalg.norm(gap, axis=1)
+            print(f"{group} {size} ({len(target)} vertices): gap median {np.median(distance):.3f}"
+                  f", 90th percentile {np.percentile(distance, 90):.3f}")  # fmt: skip
+            height = target[:, 1]
+            bands = np.quantile(height, [0.0, 0.3, 0.6, 0.9, 1.0])
+            for low, high in itertools.pairwise(bands):
+                inside = (height >= low) & (height <= high)
+                print(
+                    f"   heights {low:6.2f} to {high:6.2f}: mean gap {gap[inside].mean(0).round(3)}"
+                )
+            for name, shape in zip(names, shapes, strict=True):
+                motion = np.linalg.norm(shape - target, axis=1)
+                moving = motion >= 0.25 * motion.max()
+                middle, largest = np.median(distance[moving]), distance[moving].max()
+                print(f"   {name:25s} {moving.sum():5d} moving: gap median {middle:.3f}, "
+                      f"largest {largest:.3f}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
