@@ -1,0 +1,76 @@
+# SPDX-License-Identifier: GPL-3.0-or-later
+"""Targets in rest poses no data set has, posed with MakeHuman's rig (bench/rig_families.py).
+
+Each test asserts what a coordinate-invariant transfer must give on one of the three families
+the target frames still get wrong (issue 18): the source bending above a short turned part,
+most of the target turned, a turn of about 12 degrees. They fail on today's frames and are
+marked so, strictly: one that starts passing fails the suite until its mark is taken off. A
+family case the frames get right is the control that the cases themselves are sound.
+"""
+
+import pytest
+from cases import Rig
+from procedural_meshes import TransferCase
+from rig_families import SOURCE_POSES, TARGET_POSES
+
+from solver import Transfer
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(not Rig.available(), reason="needs ../shared/data/makehuman (the rig)"),
+]
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return Rig()
+
+
+def family_case(rig, target_pose: str, source_pose: str, body: int = 1) -> TransferCase:
+    source, target = rig.rest(0), rig.rest(body)
+    a, b = TARGET_POSES[target_pose], SOURCE_POSES[source_pose]
+    return TransferCase(
+        f"{target_pose}+{source_pose}",
+        source,
+        rig.skin(0, source, b),
+        rig.skin(body, target, a),
+        rig.skin(body, target, a, b),
+        rig.faces,
+    )
+
+
+def errors(case: TransferCase) -> tuple[float, float]:
+    """rel of the stretch transfer and of Sumner and Popovic's world-axis transfer."""
+    t = Transfer(case.source_rest, case.target_rest, case.faces)
+    ours = case.relative_error(t.solve(case.source_deformed).positions)
+    world = t.solve(case.source_deformed, method="deformation_gradient").positions
+    return ours, case.relative_error(world)
+
+
+def bar(world: float) -> float:
+    """Where the source bends a part the target holds as the source does, the world-axis
+    transfer is right, and a coordinate-invariant one must not lose to it there."""
+    return max(1.25 * world, 0.03)
+
+
+def test_control_an_elbow_bent_on_a_sitting_target_beats_the_world_axes(rig):
+    ours, world = errors(family_case(rig, "sitting", "elbow"))
+    assert ours <= min(bar(world), 0.05)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 18, family 1: the shrug is taken in the arm's frame")
+def test_a_shrug_carries_crossed_forearms_as_they_stand(rig):
+    ours, world = errors(family_case(rig, "forearms_crossed", "shrug"))
+    assert ours <= bar(world)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 18, family 2: the still legs read as turned")
+def test_a_torso_bent_sideways_on_a_twisted_torso_bends_about_the_targets_own_spine(rig):
+    ours, world = errors(family_case(rig, "torso_twisted_45", "torso_sideways"))
+    assert ours <= bar(world)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 18, family 3: a 12-degree turn is dropped")
+def test_an_elbow_on_arms_held_12_degrees_lower_bends_about_the_targets_own_elbow(rig):
+    ours, _ = errors(family_case(rig, "arms_60_below", "elbow"))
+    assert ours <= 0.05  # the family's mean goal; the same-pose control gives 0.0024
