@@ -7,8 +7,11 @@ barycentric weights), and those points, read on the source at rest and deformed,
 and a deformed source with the target's connectivity. The same-topology transfer then runs on
 the target's own springs and frames. The binding comes from geometry alone:
 
-1. the source is moved onto the target: centroids, and a scale per axis (a taller, broader
-   body is not a uniformly larger one);
+1. the source is moved onto the target, a scale per axis (a taller, broader body is not a
+   uniformly larger one), two ways: the vertices' centroids and spreads, and the bounding
+   boxes (which no crowding of vertices moves). Each start takes the fit's first, stiffest
+   steps, and the fit goes on from the one that stretched the source least
+   (:func:`stretch`): closest points hold a surface, not where along a body a point sits;
 2. a non-rigid fit keeps the source's own shape detail (its uniform Laplacian, squared) while
    each source vertex is pulled to its closest point of the target and each target vertex
    pulls its closest point of the source, with the detail's stiffness going from stiff to
@@ -106,7 +109,7 @@ Landmarks = Sequence[tuple[np.ndarray, np.ndarray]]
 
 # The binding a pair gets: raise it when what this module finds for the same inputs changes,
 # so that bindings kept with earlier results (in .blend files) are found again.
-VERSION = 1
+VERSION = 2
 
 
 def check_correspondence(correspondence, n_source: int, n_target: int) -> None:
@@ -222,55 +225,116 @@ def fit_onto(
 ) -> np.ndarray:
     """The source's vertices moved onto the target's surface, keeping the source's detail
     and pulled together at ``landmarks`` (steps 1 and 2 of the module docstring)."""
-    spread = np.maximum(source.std(axis=0), 1e-300)
-    moved = (source - source.mean(axis=0)) * (target.std(axis=0) / spread) + target.mean(axis=0)
+    starts = [_moment_start(source, target), _box_start(source, target)]
     if len(landmarks) >= 3:
         # The surfaces alone cannot say how a symmetric part is turned: the landmarks can.
-        ends = [(moved[s].mean(axis=0), target[t].mean(axis=0)) for s, t in landmarks]
-        ours, theirs = (np.array(side) for side in zip(*ends, strict=True))
-        moved = fit_rigid(ours, theirs).apply(moved)
-    n = len(source)
-    laplacian = uniform_laplacian(n, source_triangles)
-    detail_matrix = (laplacian.T @ laplacian).tocsc()
-    detail = detail_matrix @ moved
-    back = n / len(target)  # both pulls weigh alike over the whole surface
-    rows = np.repeat(np.arange(len(target)), 3)
-    identity = sp.identity(n, format="csc")
-    target_normals = vertex_normals(target, target_triangles)
-    to_target = to_source = None
-    weight = _bend_weight(source, source_triangles, target, target_triangles, landmarks)
-    if weight > 0:
-        # How each surface bends, at rest: what the fit matches besides position. Both in
-        # units of the target's typical bend, within 4 of them: a few sharp tips must not
-        # decide.
-        source_bend = surface_bend(source, source_triangles)
-        target_bend = surface_bend(target, target_triangles)
-        typical = float(np.median(np.abs(target_bend))) or 1.0
-        source_bend = np.clip(source_bend / typical, -4.0, 4.0)
-        target_bend = np.clip(target_bend / typical, -4.0, 4.0)
-        to_target = (source_bend, target_bend, weight)
-        to_source = (target_bend, source_bend, weight)
-    for stiffness in STIFFNESS:
-        for _ in range(FITS_PER_STIFFNESS):
-            moved_normals = vertex_normals(moved, source_triangles)
-            pull, _, _ = closest_points(moved, target, target_triangles, moved_normals, to_target)
+        for k, moved in enumerate(starts):
+            ends = [(moved[s].mean(axis=0), target[t].mean(axis=0)) for s, t in landmarks]
+            ours, theirs = (np.array(side) for side in zip(*ends, strict=True))
+            starts[k] = fit_rigid(ours, theirs).apply(moved)
+    fit = _Fit(source, source_triangles, target, target_triangles, landmarks)
+    # Closest points hold a surface, not where along a body a point sits: from a start that
+    # lies along it otherwise, the fit reaches the target by stretching the source. Each start
+    # takes the first fit; the fit goes on from the one that stretched the source least.
+    schedule = [stiffness for stiffness in STIFFNESS for _ in range(FITS_PER_STIFFNESS)]
+    first = [fit.run(moved, schedule[:1]) for moved in starts]
+    moved, detail = min(first, key=lambda fitted: stretch(source, fitted[0], fit.edges))
+    return fit.run(moved, schedule[1:], detail)[0]
+
+
+def _moment_start(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """The source moved onto the target's vertex centroid and per-axis spread."""
+    spread = np.maximum(source.std(axis=0), 1e-300)
+    return (source - source.mean(axis=0)) * (target.std(axis=0) / spread) + target.mean(axis=0)
+
+
+def _box_start(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """The source's bounding box moved onto the target's, per axis: where a mesh crowds its
+    vertices (a decimated body keeps them in the face and the hands) does not move it."""
+    low, high = source.min(axis=0), source.max(axis=0)
+    target_low, target_high = target.min(axis=0), target.max(axis=0)
+    scale = (target_high - target_low) / np.maximum(high - low, 1e-300)
+    return (source - 0.5 * (low + high)) * scale + 0.5 * (target_low + target_high)
+
+
+def stretch(source: np.ndarray, fitted: np.ndarray, edges: np.ndarray) -> float:
+    """How much ``fitted`` stretches ``source``'s edges, scale aside: the mean absolute log
+    of each edge's length ratio against their median."""
+    rest = np.linalg.norm(source[edges[:, 0]] - source[edges[:, 1]], axis=1)
+    now = np.linalg.norm(fitted[edges[:, 0]] - fitted[edges[:, 1]], axis=1)
+    usable = rest > 0
+    ratio = np.maximum(now[usable], 1e-300) / rest[usable]
+    if not len(ratio):
+        return 0.0
+    return float(np.mean(np.abs(np.log(ratio / np.median(ratio)))))
+
+
+class _Fit:
+    """The non-rigid fit of a source onto a target (step 2), run from a start."""
+
+    def __init__(
+        self,
+        source: np.ndarray,
+        source_triangles: np.ndarray,
+        target: np.ndarray,
+        target_triangles: np.ndarray,
+        landmarks: Landmarks,
+    ) -> None:
+        n = len(source)
+        self.n, self.source_triangles = n, source_triangles
+        self.target, self.target_triangles, self.landmarks = target, target_triangles, landmarks
+        self.edges = unique_edges(source_triangles)
+        laplacian = uniform_laplacian(n, source_triangles)
+        self.detail_matrix = (laplacian.T @ laplacian).tocsc()
+        self.back = n / len(target)  # both pulls weigh alike over the whole surface
+        self.rows = np.repeat(np.arange(len(target)), 3)
+        self.identity = sp.identity(n, format="csc")
+        self.target_normals = vertex_normals(target, target_triangles)
+        self.to_target = self.to_source = None
+        weight = _bend_weight(source, source_triangles, target, target_triangles, landmarks)
+        if weight > 0:
+            # How each surface bends, at rest: what the fit matches besides position. Both in
+            # units of the target's typical bend, within 4 of them: a few sharp tips must not
+            # decide.
+            source_bend = surface_bend(source, source_triangles)
+            target_bend = surface_bend(target, target_triangles)
+            typical = float(np.median(np.abs(target_bend))) or 1.0
+            source_bend = np.clip(source_bend / typical, -4.0, 4.0)
+            target_bend = np.clip(target_bend / typical, -4.0, 4.0)
+            self.to_target = (source_bend, target_bend, weight)
+            self.to_source = (target_bend, source_bend, weight)
+
+    def run(
+        self, moved: np.ndarray, stiffnesses: Sequence[float], detail: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``moved`` fitted once at each of ``stiffnesses`` in turn, keeping ``detail`` (the
+        shape of the start, which a fit that goes on passes back); returns both."""
+        if detail is None:
+            detail = self.detail_matrix @ moved
+        target, triangles = self.target, self.source_triangles
+        for stiffness in stiffnesses:
+            moved_normals = vertex_normals(moved, triangles)
+            pull, _, _ = closest_points(
+                moved, target, self.target_triangles, moved_normals, self.to_target
+            )
             _, triangle, weights = closest_points(
-                target, moved, source_triangles, target_normals, to_source
+                target, moved, triangles, self.target_normals, self.to_source
             )
             bind = sp.csr_matrix(
-                (weights.ravel(), (rows, source_triangles[triangle].ravel())), (len(target), n)
+                (weights.ravel(), (self.rows, triangles[triangle].ravel())),
+                (len(target), self.n),
             )
-            matrix = stiffness * detail_matrix + identity + back * (bind.T @ bind)
-            right = stiffness * detail + pull + back * (bind.T @ target)
-            if landmarks:
-                held, at = _landmark_pulls(moved, target, landmarks)
+            matrix = stiffness * self.detail_matrix + self.identity + self.back * (bind.T @ bind)
+            right = stiffness * detail + pull + self.back * (bind.T @ target)
+            if self.landmarks:
+                held, at = _landmark_pulls(moved, target, self.landmarks)
                 marks = sp.csr_matrix(
-                    (np.ones(len(held)), (np.arange(len(held)), held)), (len(held), n)
+                    (np.ones(len(held)), (np.arange(len(held)), held)), (len(held), self.n)
                 )
                 matrix = matrix + LANDMARK_WEIGHT * (marks.T @ marks)
                 right = right + LANDMARK_WEIGHT * (marks.T @ at)
             moved = FactorizedSPD(matrix.tocsc()).solve(right)
-    return moved
+        return moved, detail
 
 
 def _bend_weight(
@@ -334,10 +398,15 @@ def _landmark_pulls(
     return np.concatenate(held), np.concatenate(at)
 
 
+def unique_edges(triangles: np.ndarray) -> np.ndarray:
+    """(e, 2) the triangles' edges, each once, lower index first."""
+    edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
+    return np.unique(np.sort(edges, axis=1), axis=0)
+
+
 def uniform_laplacian(n: int, triangles: np.ndarray) -> sp.csr_matrix:
     """The graph Laplacian of the triangles' edges (degree minus adjacency)."""
-    edges = np.concatenate([triangles[:, [0, 1]], triangles[:, [1, 2]], triangles[:, [2, 0]]])
-    edges = np.unique(np.sort(edges, axis=1), axis=0)
+    edges = unique_edges(triangles)
     ones = np.ones(len(edges))
     adjacency = sp.coo_matrix((ones, (edges[:, 0], edges[:, 1])), shape=(n, n))
     adjacency = (adjacency + adjacency.T).tocsr()

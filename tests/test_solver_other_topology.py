@@ -42,6 +42,19 @@ def test_a_target_of_another_topology_bends_as_the_source_does():
     assert transfer_info_of_same_topology(source, faces).correspondence == {}
 
 
+def test_a_target_crowding_its_vertices_at_one_end_is_bound_where_it_lies():
+    """A decimated mesh keeps its vertices where the detail is (a body's face and hands): the
+    vertices' centroid and spread then lie off the surface's, and a fit from them slides
+    along the part. Here the target is the source's own surface, its rings crowded at the
+    top: every target vertex belongs where it is."""
+    source, faces = tube(40, 24)
+    target, target_faces = tube(31, 17)
+    target[:, 2] = 4.0 * (target[:, 2] / 4.0) ** 0.5
+    t = Transfer(source, target, faces, target_faces=target_faces)
+    gap = np.linalg.norm(t.correspondence.binding.read(source) - target, axis=1)
+    assert np.median(gap) < 0.01 and gap.max() < 0.1  # the tube is 4 long, 1 across
+
+
 def transfer_info_of_same_topology(source, faces):
     return Transfer(source, source * 1.1, faces).solve(source).info
 
