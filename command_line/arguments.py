@@ -45,7 +45,9 @@ def _landmark_file(text: str) -> dict:
         return json.loads(content, object_pairs_hook=job_files.fields_once(path))
     except (OSError, UnicodeDecodeError) as error:
         raise argparse.ArgumentTypeError(f"cannot read '{text}': {error}") from None
-    except (ValueError, job_files.JobError) as error:
+    except job_files.JobError as error:  # a field given twice
+        raise argparse.ArgumentTypeError(str(error)) from None
+    except ValueError as error:
         raise argparse.ArgumentTypeError(f"'{text}' is not JSON: {error}") from None
 
 

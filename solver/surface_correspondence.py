@@ -10,8 +10,8 @@ the target's own springs and frames. The binding comes from geometry alone:
 1. the source is moved onto the target, a scale per axis (a taller, broader body is not a
    uniformly larger one), two ways: the vertices' centroids and spreads, and the bounding
    boxes (which no crowding of vertices moves). Each start takes the fit's first, stiffest
-   steps, and the fit goes on from the one that stretched the source least
-   (:func:`stretch`): closest points hold a surface, not where along a body a point sits;
+   step, and the fit goes on from the one that stretched the source less (:func:`stretch`):
+   closest points hold a surface, not where along a body a point sits;
 2. a non-rigid fit keeps the source's own shape detail (its uniform Laplacian, squared) while
    each source vertex is pulled to its closest point of the target and each target vertex
    pulls its closest point of the source, with the detail's stiffness going from stiff to
@@ -235,7 +235,7 @@ def fit_onto(
     fit = _Fit(source, source_triangles, target, target_triangles, landmarks)
     # Closest points hold a surface, not where along a body a point sits: from a start that
     # lies along it otherwise, the fit reaches the target by stretching the source. Each start
-    # takes the first fit; the fit goes on from the one that stretched the source least.
+    # takes the first fit; the fit goes on from the one that stretched the source less.
     schedule = [stiffness for stiffness in STIFFNESS for _ in range(FITS_PER_STIFFNESS)]
     first = [fit.run(moved, schedule[:1]) for moved in starts]
     moved, detail = min(first, key=lambda fitted: stretch(source, fitted[0], fit.edges))
