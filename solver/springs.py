@@ -381,6 +381,9 @@ class TargetSprings:
         self.cast_on = cast_on
         self._surface: SpringNetwork | None = None
         self._by_vertex: sp.csr_matrix | None = None  # vertex -> its surface springs
+        # Set once a pair has solved a shape: further shapes are coming, and gathering from
+        # the whole mesh's surface springs, made once, costs them less than their own.
+        self.whole_surface_wanted = False
         self._whole: SpringNetwork | None = None
         self._casting: tuple[np.ndarray, TriangleTree, tuple] | None = None
         # Per vertex: its strut's other end, -1 for none, -2 while not cast yet.
@@ -390,11 +393,32 @@ class TargetSprings:
     def surface(self) -> SpringNetwork:
         """Edge, shear and (if ``bending``) bending springs of the whole mesh."""
         if self._surface is None:
-            groups = [(self.mesh.edges, EDGE), (shear_pairs(self.mesh), SHEAR)]
-            if self.bending:
-                groups.append((bending_pairs(self.mesh), BEND))
-            self._surface = merge_springs(groups)
+            self._surface = self._surface_of(self.mesh)
         return self._surface
+
+    def _surface_of(self, mesh: PolygonMesh) -> SpringNetwork:
+        groups = [(mesh.edges, EDGE), (shear_pairs(mesh), SHEAR)]
+        if self.bending:
+            groups.append((bending_pairs(mesh), BEND))
+        return merge_springs(groups)
+
+    def _surface_near(self, free: np.ndarray) -> SpringNetwork:
+        """The surface springs with an end among the ``free`` vertices, made from the polygons
+        that can hold one: those with a free corner, and those sharing an edge with them
+        (across which the bending springs reach). The same springs, in the same order, as the
+        whole mesh's that touch a free vertex."""
+        mesh = self.mesh
+        corner_free = free[mesh.indices]
+        near = np.zeros(mesh.n_polygons, dtype=bool)
+        near[mesh.corner_polygon[corner_free]] = True
+        edges = np.zeros(len(mesh.edges), dtype=bool)
+        edges[mesh.occurrence_edge[near[mesh.corner_polygon]]] = True
+        near[mesh.corner_polygon[edges[mesh.occurrence_edge]]] = True
+        corners = near[mesh.corner_polygon]
+        part = PolygonMesh(mesh.n_vertices, mesh.sizes[near], mesh.indices[corners])
+        springs = self._surface_of(part)
+        a, b = springs.pairs[:, 0], springs.pairs[:, 1]
+        return springs.subset(free[a] | free[b])
 
     def whole(self) -> SpringNetwork:
         """Every spring of the mesh (:func:`build_springs`)."""
@@ -478,14 +502,20 @@ class TargetSprings:
     def around(self, free: np.ndarray) -> SpringNetwork:
         """The springs a solve over the ``free`` vertices (bool per vertex) feels: the surface
         springs with an end among them and the struts cast from them."""
-        surface, by_vertex = self.surface_by_vertex()
         vertices = np.flatnonzero(free)
-        # The springs of each free vertex: its row of ``by_vertex``, gathered at once.
-        starts = by_vertex.indptr[vertices]
-        lengths = by_vertex.indptr[vertices + 1] - starts
-        offsets = np.repeat(starts - (np.cumsum(lengths) - lengths), lengths)
-        touching = np.unique(by_vertex.indices[offsets + np.arange(int(lengths.sum()))])
-        pairs, kinds = surface.pairs[touching], surface.kinds[touching]
+        if self._surface is None and not self.whole_surface_wanted:
+            # A pair's first solve takes its region's springs alone (a key from scratch pays
+            # for no more); later ones gather from the whole mesh's, made once.
+            near = self._surface_near(np.asarray(free, dtype=bool))
+            pairs, kinds = near.pairs, near.kinds
+        else:
+            surface, by_vertex = self.surface_by_vertex()
+            # The springs of each free vertex: its row of ``by_vertex``, gathered at once.
+            starts = by_vertex.indptr[vertices]
+            lengths = by_vertex.indptr[vertices + 1] - starts
+            offsets = np.repeat(starts - (np.cumsum(lengths) - lengths), lengths)
+            touching = np.unique(by_vertex.indices[offsets + np.arange(int(lengths.sum()))])
+            pairs, kinds = surface.pairs[touching], surface.kinds[touching]
         groups = [(pairs[kinds == k], k) for k in (EDGE, SHEAR, BEND)]
         if self.internal:
             groups.append((self.struts_from(vertices), INTERNAL))

@@ -301,9 +301,11 @@ class TargetSetup:
         return self._lengths(springs)
 
     def prepare_surface(self) -> None:
-        """Make the surface springs that :meth:`network` gathers from, ahead of it."""
+        """Make the surface springs that :meth:`network` gathers from, ahead of it (after a
+        pair's first solve, which takes its region's alone)."""
         with self._surface_lock:
-            self.target_springs.surface_by_vertex()
+            if self.target_springs.whole_surface_wanted:
+                self.target_springs.surface_by_vertex()
 
     @property
     def casting_prepared(self) -> bool:

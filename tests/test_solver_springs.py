@@ -120,6 +120,34 @@ def test_struts_cast_a_region_at_a_time_are_those_cast_from_every_vertex_at_once
     np.testing.assert_array_equal(rows(first), rows(expected[chosen]))
 
 
+@pytest.mark.parametrize("shape", ["tube of quads and fans", "cylinder with 40-gon caps",
+                                   "sphere", "three faces on one edge"])  # fmt: skip
+def test_a_first_solves_own_surface_springs_are_those_gathered_from_the_whole_mesh(shape):
+    # A pair's first solve builds only its region's surface springs; every later one gathers
+    # them from the whole mesh's. Both must be the same springs in the same order.
+    if shape == "tube of quads and fans":
+        v, faces = tube(12, 9)
+    elif shape == "cylinder with 40-gon caps":
+        v, faces = ngon_cylinder(40)
+    elif shape == "sphere":
+        v, faces = icosphere(2)
+    else:
+        v = np.random.default_rng(0).normal(size=(5, 3))
+        faces = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4]])
+    mesh = polygon_mesh(faces, len(v))
+    rng = np.random.default_rng(7)
+    for share in (0.05, 0.3, 1.0):
+        free = rng.random(len(v)) < share
+        free[rng.integers(len(v))] = True
+        own = TargetSprings(mesh, v, bending=True, internal=False).around(free)
+        later = TargetSprings(mesh, v, bending=True, internal=False)
+        later.whole_surface_wanted = True
+        gathered = later.around(free)
+        np.testing.assert_array_equal(own.pairs, gathered.pairs)
+        np.testing.assert_array_equal(own.kinds, gathered.kinds)
+        assert len(own) > 0
+
+
 def test_struts_spread_from_a_coarse_cast_match_exact_casting():
     positions, faces = tube(60, 40)
     mesh = polygon_mesh(faces, len(positions))
