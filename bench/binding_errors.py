@@ -20,7 +20,7 @@ import argparse
 import itertools
 
 import numpy as np
-from other_topology_targets import DATA, Blender, coarse_references, polygons_of
+from other_topology_targets import DATA, Blender, coarse_references, polygons_object, proxy_meshes
 
 from solver import Polygons
 from solver.mesh_topology import polygon_mesh
@@ -48,13 +48,10 @@ def main() -> None:
     names = [str(n) for n in data["deform_names"]]
     blender = Blender()
     for group in (str(g) for g in data["group_names"]):
-        proxy = data[f"{group}_T"].astype(np.float64)
-        polys = polygons_of(data[f"{group}_poly_sizes"], data[f"{group}_poly_indices"])
-        proxy_triangles = data[f"{group}_faces_tri"]
-        references = data[f"{group}_GT"].astype(np.float64)
-        coarse, coarse_polys = blender.decimate(proxy, polys, args.vertices)
-        sizes = np.array([len(p) for p in coarse_polys])
-        coarse_faces = Polygons(sizes, np.concatenate(coarse_polys).astype(np.int64))
+        proxy, _, proxy_triangles, references, coarse, coarse_polys = proxy_meshes(
+            data, group, blender, args.vertices
+        )
+        coarse_faces = polygons_object(coarse_polys)
         _, on, weights = closest_points(coarse, proxy, proxy_triangles)
         every = np.arange(len(proxy))[:, None]
         targets = {

@@ -62,6 +62,23 @@ def polygons_of(sizes: np.ndarray, indices: np.ndarray) -> list[list[int]]:
     return [indices[s : s + k].tolist() for s, k in zip(starts, sizes, strict=True)]
 
 
+def polygons_object(polygons: list[list[int]]) -> Polygons:
+    """The solver's :class:`Polygons` of a list of polygons (as Blender's meshes give them)."""
+    sizes = np.array([len(p) for p in polygons])
+    return Polygons(sizes, np.concatenate(polygons).astype(np.int64))
+
+
+def proxy_meshes(data, group: str, blender: Blender, vertices: int) -> tuple:
+    """One proxy of makehuman_difftopo_dev and the same decimated by Blender to about
+    ``vertices``: the proxy's positions, polygons, triangles and references, and the coarse
+    target's positions and polygons."""
+    proxy = data[f"{group}_T"].astype(np.float64)
+    polygons = polygons_of(data[f"{group}_poly_sizes"], data[f"{group}_poly_indices"])
+    references = data[f"{group}_GT"].astype(np.float64)
+    coarse, coarse_polygons = blender.decimate(proxy, polygons, vertices)
+    return proxy, polygons, data[f"{group}_faces_tri"], references, coarse, coarse_polygons
+
+
 class Blender:
     """The scene the Surface Deform route and the decimation run in."""
 
@@ -212,11 +229,9 @@ def main() -> None:
     blender = Blender()
     rows = []
     for group in (str(g) for g in data["group_names"]):
-        proxy = data[f"{group}_T"].astype(np.float64)
-        proxy_polys = polygons_of(data[f"{group}_poly_sizes"], data[f"{group}_poly_indices"])
-        proxy_triangles = data[f"{group}_faces_tri"]
-        references = data[f"{group}_GT"].astype(np.float64)
-        coarse, coarse_polys = blender.decimate(proxy, proxy_polys, args.vertices)
+        proxy, proxy_polys, proxy_triangles, references, coarse, coarse_polys = proxy_meshes(
+            data, group, blender, args.vertices
+        )
         targets = {
             "proxy": (proxy, proxy_polys, list(references)),
             "coarse": (
@@ -226,8 +241,7 @@ def main() -> None:
             ),
         }
         for size, (target, polys, refs) in targets.items():
-            sizes = np.array([len(p) for p in polys])
-            target_polygons = Polygons(sizes, np.concatenate(polys).astype(np.int64))
+            target_polygons = polygons_object(polys)
             started = time.perf_counter()
             ours = Transfer(source, target, source_polygons, target_faces=target_polygons)
             setup = time.perf_counter() - started

@@ -11,7 +11,7 @@ family case the frames get right is the control that the cases themselves are so
 import pytest
 from cases import Rig
 from procedural_meshes import TransferCase
-from rig_families import SOURCE_POSES, TARGET_POSES
+from rig_families import SOURCE_POSES, TARGET_POSES, family_cases
 
 from solver import Transfer
 
@@ -21,22 +21,14 @@ pytestmark = [
 ]
 
 
-@pytest.fixture(scope="module")
-def rig():
-    return Rig()
-
-
-def family_case(rig, target_pose: str, source_pose: str, body: int = 1) -> TransferCase:
-    source, target = rig.rest(0), rig.rest(body)
-    a, b = TARGET_POSES[target_pose], SOURCE_POSES[source_pose]
-    return TransferCase(
-        f"{target_pose}+{source_pose}",
-        source,
-        rig.skin(0, source, b),
-        rig.skin(body, target, a),
-        rig.skin(body, target, a, b),
-        rig.faces,
+def family_case(target_pose: str, source_pose: str) -> TransferCase:
+    """Body 0 bent by ``source_pose`` onto body 1 standing in ``target_pose``."""
+    (case,) = family_cases(
+        targets=(1,),
+        target_poses={target_pose: TARGET_POSES[target_pose]},
+        source_poses={source_pose: SOURCE_POSES[source_pose]},
     )
+    return case
 
 
 def errors(case: TransferCase) -> tuple[float, float]:
@@ -53,24 +45,24 @@ def bar(world: float) -> float:
     return max(1.25 * world, 0.03)
 
 
-def test_control_an_elbow_bent_on_a_sitting_target_beats_the_world_axes(rig):
-    ours, world = errors(family_case(rig, "sitting", "elbow"))
+def test_control_an_elbow_bent_on_a_sitting_target_beats_the_world_axes():
+    ours, world = errors(family_case("sitting", "elbow"))
     assert ours <= min(bar(world), 0.05)
 
 
 @pytest.mark.xfail(strict=True, reason="issue 18, family 1: the shrug is taken in the arm's frame")
-def test_a_shrug_carries_crossed_forearms_as_they_stand(rig):
-    ours, world = errors(family_case(rig, "forearms_crossed", "shrug"))
+def test_a_shrug_carries_crossed_forearms_as_they_stand():
+    ours, world = errors(family_case("forearms_crossed", "shrug"))
     assert ours <= bar(world)
 
 
 @pytest.mark.xfail(strict=True, reason="issue 18, family 2: the still legs read as turned")
-def test_a_torso_bent_sideways_on_a_twisted_torso_bends_about_the_targets_own_spine(rig):
-    ours, world = errors(family_case(rig, "torso_twisted_45", "torso_sideways"))
+def test_a_torso_bent_sideways_on_a_twisted_torso_bends_about_the_targets_own_spine():
+    ours, world = errors(family_case("torso_twisted_45", "torso_sideways"))
     assert ours <= bar(world)
 
 
 @pytest.mark.xfail(strict=True, reason="issue 18, family 3: a 12-degree turn is dropped")
-def test_an_elbow_on_arms_held_12_degrees_lower_bends_about_the_targets_own_elbow(rig):
-    ours, _ = errors(family_case(rig, "arms_60_below", "elbow"))
+def test_an_elbow_on_arms_held_12_degrees_lower_bends_about_the_targets_own_elbow():
+    ours, _ = errors(family_case("arms_60_below", "elbow"))
     assert ours <= 0.05  # the family's mean goal; the same-pose control gives 0.0024
