@@ -494,7 +494,7 @@ class Transfer:
                         repair_inversions,
                         None if ahead is None else ahead.result(),
                     )
-                    setup.target_springs.whole_surface_wanted = True
+                    setup.note_shape_solved()
             finally:
                 # Never left running past the solve, whatever it raised.
                 for thread in (walls_ahead, ahead):

@@ -307,6 +307,11 @@ class TargetSetup:
             if self.target_springs.whole_surface_wanted:
                 self.target_springs.surface_by_vertex()
 
+    def note_shape_solved(self) -> None:
+        """A shape is solved: the next solves gather their surface springs from the whole
+        mesh's, made once (a pair that solved one shape has more coming)."""
+        self.target_springs.whole_surface_wanted = True
+
     @property
     def casting_prepared(self) -> bool:
         """Whether the struts need nothing more before :meth:`cast_struts` (none are cast,
