@@ -64,10 +64,42 @@ class Problems:
         # The last region's springs and their layout without the gradient term: the repair
         # re-weights the same region.
         self._last: tuple | None = None
+        # The last region's springs gathered for a shape, with their rest lengths and
+        # constants: a repair's patch inside it takes its own from them.
+        self._gathered: tuple | None = None
 
     def clear(self) -> None:
         self._preconditioners.clear()
         self._last = None
+        self._gathered = None
+
+    def _springs(
+        self,
+        setup: TargetSetup,
+        free: np.ndarray,
+        shape: PreparedShape,
+        shape_key: bytes,
+        whole: bool,
+    ) -> tuple[NetworkLengths, np.ndarray, np.ndarray]:
+        """The springs a solve over ``free`` feels (all with ``whole``), their rest lengths
+        for ``shape`` and their constants: within the last region gathered for the same
+        shape, taken from its springs (the same springs in the same order, so the same
+        answer)."""
+        gathered = self._gathered
+        if (
+            not whole
+            and gathered is not None
+            and gathered[0] == shape_key
+            and not np.any(free & ~gathered[1])
+        ):
+            network, rest, stiffness = gathered[2:]
+            keep = setup.network_within(network, free)
+            return network.subset(keep), rest[keep], stiffness[keep]
+        network = setup.network(None if whole else free)
+        rest, stiffness = setup.spring_constants(network, shape)
+        if not whole:
+            self._gathered = (shape_key, np.array(free, copy=True), network, rest, stiffness)
+        return network, rest, stiffness
 
     def problem(
         self,
@@ -80,15 +112,15 @@ class Problems:
         """``shape``'s problem over ``region`` with its other vertices at ``fixed_positions``:
         over the whole network when ``whole`` (the seed's equilibrium everywhere), else over
         the springs the region feels."""
-        free_key = np.packbits(region.free).tobytes() + shape.digest
-        free_key += np.float64(shape.ratio).tobytes() + (b"whole" if whole else b"around")
+        shape_key = shape.digest + np.float64(shape.ratio).tobytes()
+        free_key = np.packbits(region.free).tobytes() + shape_key
+        free_key += b"whole" if whole else b"around"
         last = self._last
         if last is not None and last[0] == free_key and np.array_equal(last[1], fixed_positions):
             network, springs_layout, rest, stiffness = last[2:]
         else:
-            network = setup.network(None if whole else region.free)
+            network, rest, stiffness = self._springs(setup, region.free, shape, shape_key, whole)
             springs_layout = FreeLayout(network.pairs, region.free, fixed_positions)
-            rest, stiffness = setup.spring_constants(network, shape)
             self._last = (
                 free_key,
                 np.array(fixed_positions, copy=True),

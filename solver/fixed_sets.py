@@ -17,7 +17,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 
 from .deformation_gradient import DeformationGradientSolver
 from .lru_cache import LRUCache
@@ -103,11 +102,11 @@ def spring_preconditioner(
     the Laplacian is over ``layout``'s free vertices, the gradient term's weighted Laplacian
     (the layout's quadratic) added at ``regularization_unit``.
     """
-    lap = layout.laplacian(preconditioner_weights[layout.spring_index], regularization_unit)
     # Parts with nothing held float freely: a shift far below any stiffness keeps the
     # Laplacian definite without changing it elsewhere.
-    shift = 1e-6 * float(lap.diagonal().mean())
-    lap = lap + sp.identity(lap.shape[0], format="csc") * shift
+    lap = layout.laplacian(
+        preconditioner_weights[layout.spring_index], regularization_unit, diagonal_shift=1e-6
+    )
     if grids is not None:
         return MultigridPreconditioner(lap, grids)
     return FactorizedSPD(lap).solve

@@ -351,25 +351,27 @@ def _trace(
     # that slab for every t or for none, as it should be).
     inverse = (1.0 / np.where(directions == 0.0, 1e-30, directions)).T.copy()
     shift = origins.T * inverse
-    for depth in range(tree.depth + 1):
-        if depth:  # step into both children
-            ray = np.repeat(ray, 2)
-            children = np.empty(2 * len(node), dtype=np.int64)
-            children[0::2] = 2 * node
-            children[1::2] = children[0::2] + 1
-            node = children
-        low, high = tree.boxes[depth]
-        t_near = np.zeros(len(ray))
-        t_far = np.full(len(ray), max_distance)
-        with np.errstate(over="ignore"):  # FAR boxes go to infinity, as they should
+    # FAR boxes go to infinity, as they should (one errstate for the walk: entering one is
+    # dearer than a level's arithmetic).
+    with np.errstate(over="ignore"):
+        for depth in range(tree.depth + 1):
+            if depth:  # step into both children
+                ray = np.repeat(ray, 2)
+                children = np.empty(2 * len(node), dtype=np.int64)
+                children[0::2] = 2 * node
+                children[1::2] = children[0::2] + 1
+                node = children
+            low, high = tree.boxes[depth]
+            t_near = np.zeros(len(ray))
+            t_far = np.full(len(ray), max_distance)
             for axis in range(3):
                 scale, offset = inverse[axis].take(ray), shift[axis].take(ray)
                 t1 = low[axis].take(node) * scale - offset
                 t2 = high[axis].take(node) * scale - offset
                 np.maximum(t_near, np.minimum(t1, t2), out=t_near)
                 np.minimum(t_far, np.maximum(t1, t2), out=t_far)
-        enters = t_near <= t_far
-        ray, node = ray[enters], node[enters]
+            enters = np.flatnonzero(t_near <= t_far)
+            ray, node = ray.take(enters), node.take(enters)
     which = np.repeat(ray, LEAF_SIZE)
     tri = tree.leaf_triangles[node].ravel()
     keep = tri >= 0

@@ -70,16 +70,8 @@ class FreeLayout:
         a, b = pairs[:, 0], pairs[:, 1]
         self.spring_index = np.flatnonzero(free[a] | free[b])  # others are constant
         a, b = a[self.spring_index], b[self.spring_index]
-        s, nf = len(a), len(self.free_index)
-        rows, cols, vals = [], [], []
-        for end, sign in ((a, 1.0), (b, -1.0)):
-            f = free[end]
-            rows.append(np.flatnonzero(f))
-            cols.append(column[end[f]])
-            vals.append(np.full(int(f.sum()), sign))
-        self.incidence = sp.csr_matrix(
-            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(s, nf)
-        )
+        nf = len(self.free_index)
+        self.incidence = _incidence(column[a], column[b], nf)
         self.incidence_t = self.incidence.T.tocsr()
         fixed = np.asarray(fixed_positions, dtype=np.float64)
         self.fixed_positions = fixed
@@ -124,28 +116,60 @@ class FreeLayout:
         other._set_quadratic(quadratic)
         return other
 
-    def laplacian(self, weights: np.ndarray, quad_weight: float = 0.0) -> sp.csc_matrix:
-        """(f, f) ``D^T diag(w) D`` (+ ``quad_weight * Q``) over kept springs.
+    def laplacian(
+        self, weights: np.ndarray, quad_weight: float = 0.0, diagonal_shift: float = 0.0
+    ) -> sp.csc_matrix:
+        """(f, f) ``D^T diag(w) D`` (+ ``quad_weight * Q``) over kept springs, with
+        ``diagonal_shift`` times its diagonal's mean added to the diagonal.
 
         ``weights`` are per kept spring; zero weights are left out of the pattern entirely, so
-        they add no fill-in when the matrix is factorised.
+        they add no fill-in when the matrix is factorised. The terms are gathered and summed
+        in one pass.
         """
         w = np.asarray(weights, dtype=np.float64)
         used = w != 0
         ca, cb = self.end_columns[0][used], self.end_columns[1][used]
         w = w[used]
-        rows, cols, vals = [ca, cb], [ca, cb], [w, w]
-        both = (ca >= 0) & (cb >= 0)
-        rows += [ca[both], cb[both]]
-        cols += [cb[both], ca[both]]
-        vals += [-w[both], -w[both]]
-        rows, cols, vals = (np.concatenate(x) for x in (rows, cols, vals))
-        keep = rows >= 0
-        nf = self.n_free
-        lap = sp.csr_matrix((vals[keep], (rows[keep], cols[keep])), shape=(nf, nf))
+        free_a, free_b = ca >= 0, cb >= 0
+        both = free_a & free_b
+        rows = [ca[free_a], cb[free_b], ca[both], cb[both]]
+        cols = [ca[free_a], cb[free_b], cb[both], ca[both]]
+        vals = [w[free_a], w[free_b], -w[both], -w[both]]
+        diagonal = float(vals[0].sum() + vals[1].sum())
         if self.quad is not None and quad_weight:
-            lap = lap + quad_weight * self.quad
-        return sp.csc_matrix(lap)
+            quad = self.quad
+            quad_rows = np.repeat(np.arange(quad.shape[0]), np.diff(quad.indptr))
+            rows.append(quad_rows)
+            cols.append(quad.indices)
+            vals.append(quad_weight * quad.data)
+            diagonal += float(vals[-1][quad_rows == quad.indices].sum())
+        nf = self.n_free
+        if diagonal_shift and nf:
+            rows.append(np.arange(nf))
+            cols.append(np.arange(nf))
+            vals.append(np.full(nf, diagonal_shift * diagonal / nf))
+        rows, cols, vals = (np.concatenate(x) for x in (rows, cols, vals))
+        return sp.csc_matrix((vals, (rows, cols)), shape=(nf, nf))
+
+
+def _incidence(first: np.ndarray, second: np.ndarray, n_free: int) -> sp.csr_matrix:
+    """(s, f) ``D`` with ``D x = x_first - x_second`` over the free ends (columns, -1 for a
+    fixed end), built row by row in canonical form: a spring has one or two entries, so the
+    rows need no sorting pass."""
+    free_first, free_second = first >= 0, second >= 0
+    both = free_first & free_second
+    indptr = np.zeros(len(first) + 1, dtype=np.int64)
+    np.cumsum(free_first.astype(np.int64) + free_second, out=indptr[1:])
+    # Each row's lower column first, as a sorted row has it.
+    first_lower = np.where(both, first < second, free_first)
+    indices = np.empty(indptr[-1], dtype=np.int64)
+    data = np.empty(indptr[-1])
+    start = indptr[:-1]
+    indices[start] = np.where(first_lower, first, second)
+    data[start] = np.where(first_lower, 1.0, -1.0)
+    indices[start[both] + 1] = np.where(first_lower[both], second[both], first[both])
+    data[start[both] + 1] = np.where(first_lower[both], -1.0, 1.0)
+    return sp.csr_matrix((data, indices, indptr), shape=(len(first), n_free))
 
 
 @dataclass(frozen=True)

@@ -484,6 +484,21 @@ class TargetSprings:
         has = partner >= 0
         return np.stack([vertices[has], partner[has]], axis=1)
 
+    def felt_by(self, springs: SpringNetwork, free: np.ndarray) -> np.ndarray:
+        """Which of ``springs`` (those :meth:`around` gave for some vertices, a superset of
+        ``free``) a solve over the ``free`` vertices alone feels: the surface springs with an
+        end among them, and the struts cast from them. The same springs, in the same order, as
+        ``around(free)``, without gathering them again."""
+        a, b = springs.pairs[:, 0], springs.pairs[:, 1]
+        felt = free[a] | free[b]
+        strut = springs.kinds == INTERNAL
+        if strut.any():
+            # A strut is felt only from the vertex it was cast from (its partner).
+            sa, sb = a[strut], b[strut]
+            partner = self._partner
+            felt[strut] = (free[sa] & (partner[sa] == sb)) | (free[sb] & (partner[sb] == sa))
+        return felt
+
     def surface_by_vertex(self) -> tuple[SpringNetwork, sp.csr_matrix]:
         """:attr:`surface`, and each vertex's surface springs (a vertex-by-spring matrix),
         made on first use and kept: what :meth:`around` gathers from."""

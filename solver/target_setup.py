@@ -68,6 +68,15 @@ class NetworkLengths:
     def pairs(self) -> np.ndarray:
         return self.springs.pairs
 
+    def subset(self, keep: np.ndarray) -> NetworkLengths:
+        return NetworkLengths(
+            self.springs.subset(keep),
+            self.rest_source[keep],
+            self.rest_target[keep],
+            self.zero_source[keep],
+            self.preconditioner_weights[keep],
+        )
+
 
 class TargetSetup:
     """Everything that depends only on the source rest, the target rest, the connectivity and
@@ -299,6 +308,13 @@ class TargetSetup:
         with self._springs_lock:
             springs = self.target_springs.around(free)
         return self._lengths(springs)
+
+    def network_within(self, network: NetworkLengths, free: np.ndarray) -> np.ndarray:
+        """Which springs of ``network`` (a solve's over a superset of the ``free`` vertices)
+        :meth:`network` of ``free`` holds, in the same order: a patch of a solved region takes
+        its springs from the region's."""
+        with self._springs_lock:
+            return self.target_springs.felt_by(network.springs, free)
 
     def prepare_surface(self) -> None:
         """Make the surface springs that :meth:`network` gathers from, ahead of it (after a

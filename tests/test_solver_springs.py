@@ -8,7 +8,16 @@ from procedural_meshes import icosphere, ngon_cylinder, tube
 from solver import ray_casting
 from solver.mesh_hierarchy import build_hierarchy
 from solver.mesh_topology import Polygons, polygon_mesh
-from solver.springs import BEND, EDGE, SHEAR, TargetSprings, build_springs, internal_pairs
+from solver.spring_energy import FreeLayout, TriangleBlocks
+from solver.springs import (
+    BEND,
+    EDGE,
+    INTERNAL,
+    SHEAR,
+    TargetSprings,
+    build_springs,
+    internal_pairs,
+)
 
 
 def pair_set(network, kind):
@@ -146,6 +155,55 @@ def test_a_first_solves_own_surface_springs_are_those_gathered_from_the_whole_me
         np.testing.assert_array_equal(own.pairs, gathered.pairs)
         np.testing.assert_array_equal(own.kinds, gathered.kinds)
         assert len(own) > 0
+
+
+@pytest.mark.parametrize("shape", ["cylinder with 40-gon caps", "nested spheres"])
+def test_a_patch_takes_from_its_regions_springs_those_it_would_gather(shape):
+    # The inversion repair solves a patch inside the solve's region and takes its springs from
+    # the region's: the same springs, kinds and order as gathering them for the patch, struts
+    # kept only from the vertex they were cast from.
+    if shape == "cylinder with 40-gon caps":
+        v, faces = ngon_cylinder(40)
+    else:
+        a, fa = icosphere(2)
+        v, faces = np.vstack([a, 0.3 * a]), np.vstack([fa, fa + len(a)])
+    mesh = polygon_mesh(faces, len(v))
+    rng = np.random.default_rng(5)
+    springs = TargetSprings(mesh, v, bending=True, internal=True)
+    checked_struts = 0
+    for share in (0.2, 0.6):
+        region = rng.random(len(v)) < share
+        network = springs.around(region)
+        patch = region & (rng.random(len(v)) < 0.5)
+        taken = network.subset(springs.felt_by(network, patch))
+        gathered = springs.around(patch)
+        np.testing.assert_array_equal(taken.pairs, gathered.pairs)
+        np.testing.assert_array_equal(taken.kinds, gathered.kinds)
+        # Struts with an end in the patch cast from outside it are the ones to drop.
+        struts = network.pairs[network.kinds == INTERNAL]
+        checked_struts += np.count_nonzero(patch[struts].sum(axis=1) == 1)
+    assert checked_struts > 0
+
+
+def test_the_preconditioners_laplacian_sums_springs_gradient_term_and_shift_in_one_pass():
+    # Built from the springs' and the quadratic's entries at once; it must be the sum of the
+    # matrices the energy uses: D^T diag(w) D + q Q, plus the shift times its diagonal's mean.
+    v, faces = tube(10, 8)
+    mesh = polygon_mesh(faces, len(v))
+    network = build_springs(mesh, v, bending=True, internal=False)
+    rng = np.random.default_rng(2)
+    free = rng.random(len(v)) < 0.6
+    blocks = rng.normal(size=(len(mesh.triangles), 3, 3))
+    quadratic = TriangleBlocks(blocks + blocks.transpose(0, 2, 1), mesh.triangles)
+    layout = FreeLayout(network.pairs, free, v, quadratic)
+    weights = rng.random(len(layout.spring_index)) * (rng.random(len(layout.spring_index)) > 0.2)
+    d = layout.incidence.toarray()
+    springs_part = d.T @ np.diag(weights) @ d
+    expected = springs_part + 0.7 * layout.quad.toarray()
+    expected += 1e-3 * np.diag(expected).mean() * np.eye(layout.n_free)
+    got = layout.laplacian(weights, 0.7, diagonal_shift=1e-3).toarray()
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(layout.laplacian(weights).toarray(), springs_part, atol=1e-12)
 
 
 def test_struts_spread_from_a_coarse_cast_match_exact_casting():
