@@ -433,6 +433,11 @@ class TargetSprings:
         return self._whole
 
     @property
+    def has_whole_surface(self) -> bool:
+        """Whether :attr:`surface`, every surface spring of the mesh, has been made."""
+        return self._surface is not None
+
+    @property
     def has_casting_walls(self) -> bool:
         """Whether :meth:`casting_walls` has been made."""
         return self._casting is not None

@@ -26,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -462,7 +463,7 @@ class Transfer:
             # other core while the gradient transfer factorises and solves.
             ahead = None
             if over_region:
-                ahead = _InBackground(self._region_and_struts, shape, held)
+                ahead = _InBackground(self._region_and_struts, shape, held, early=True)
             try:
                 t0 = time.perf_counter()
                 fixed_set = self._fixed_sets.get(setup, held)
@@ -481,7 +482,10 @@ class Transfer:
                 info.inverted_in_guess = int(np.count_nonzero(guess_inverted))
                 positions, inverted = guess, guess_inverted
                 if method == "stretch":
-                    if ahead is not None:  # what needs no struts, while they are cast
+                    # What needs no struts, while they are cast; nothing for a shape the
+                    # springs have nowhere to solve (a pair of only those never makes it).
+                    early = None if ahead is None else ahead.early_value()
+                    if early is not None and early.n_free:
                         setup.prepare_surface()
                     positions, inverted = self._equilibrium(
                         shape,
@@ -563,9 +567,13 @@ class Transfer:
         ambiguity = setup.ambiguity(shape.jacobians)
         return equilibrium_region(setup.mesh, setup.gradient, ambiguity, held, regularization)
 
-    def _region_and_struts(self, shape: PreparedShape, held: np.ndarray) -> EquilibriumRegion:
-        """:meth:`_region`, with the struts from its free vertices cast (and kept)."""
+    def _region_and_struts(
+        self, hand: Callable[[EquilibriumRegion], None], shape: PreparedShape, held: np.ndarray
+    ) -> EquilibriumRegion:
+        """:meth:`_region`, handed on (``hand``) as soon as it is found, with the struts from
+        its free vertices cast (and kept)."""
         region = self._region(shape, held)
+        hand(region)
         if region.n_free:
             self.setup.cast_struts(region.free)
         return region
@@ -702,19 +710,35 @@ def transfer(
 
 class _InBackground:
     """``function(*args)`` run on a thread of its own; :meth:`result` waits for it and returns
-    its value or raises what it raised."""
+    its value or raises what it raised. With ``early``, ``function`` gets a first argument
+    ``hand`` it may call once with a value wanted before it ends: :meth:`early_value` waits
+    for that value (or for the end, and then gives None)."""
 
-    def __init__(self, function, *args) -> None:
+    def __init__(self, function, *args, early: bool = False) -> None:
         self._value: Any = None
+        self._early: Any = None
+        self._handed = threading.Event()
         self._error: BaseException | None = None
+        if early:
+            args = (self._hand, *args)
         self._thread = threading.Thread(target=self._run, args=(function, args), daemon=True)
         self._thread.start()
+
+    def _hand(self, value: Any) -> None:
+        self._early = value
+        self._handed.set()
 
     def _run(self, function, args) -> None:
         try:
             self._value = function(*args)
         except BaseException as error:  # handed to the caller by result()
             self._error = error
+        finally:
+            self._handed.set()
+
+    def early_value(self) -> Any:
+        self._handed.wait()
+        return self._early
 
     def wait(self) -> None:
         """Wait for it to finish, raising nothing."""

@@ -60,11 +60,26 @@ def test_the_region_found_beside_the_gradient_transfer_gives_the_answer_found_af
     class AfterIt:
         """Runs the function when its result is asked for, after the gradient transfer."""
 
-        def __init__(self, function, *args):
-            self.function, self.args = function, args
+        def __init__(self, function, *args, early=False):
+            self.function, self.args, self.ran = function, args, False
+            if early:
+                self.args = (self.hand, *args)
+            self.handed = None
+
+        def hand(self, value):
+            self.handed = value
+
+        def run(self):
+            if not self.ran:
+                self.ran, self.value = True, self.function(*self.args)
+
+        def early_value(self):
+            self.run()
+            return self.handed
 
         def result(self):
-            return self.function(*self.args)
+            self.run()
+            return self.value
 
         def wait(self):
             pass

@@ -389,6 +389,22 @@ def test_where_no_gradient_is_ambiguous_the_answer_is_the_gradient_transfer(tube
     assert np.array_equal(r.positions, guess.positions)
 
 
+def test_a_pair_whose_shapes_need_no_springs_never_makes_the_whole_meshs(tube_case, rippled):
+    # Later solves of a pair gather their springs from the whole mesh's, made once; a pair
+    # whose shapes leave the springs nothing to solve has no use for them.
+    c = tube_case
+    t = Transfer(c.source_rest, c.target_rest, c.faces)
+    for ratio in (1.0, 0.5, 1.0):
+        assert t.solve(c.source_deformed, ratio=ratio).info.equilibrium_vertices == 0
+    assert not t.setup.target_springs.has_whole_surface
+    c = rippled
+    t = Transfer(c.source_rest, c.target_rest, c.faces)
+    for _ in range(2):
+        t.forget_shapes()
+        assert t.solve(c.source_deformed).info.equilibrium_vertices > 0
+    assert t.setup.target_springs.has_whole_surface
+
+
 def test_the_ambiguity_does_not_depend_on_how_the_target_stands(rippled):
     c = rippled
     turn = rotation([1, -2, 0.5], 80)
