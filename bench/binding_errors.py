@@ -12,6 +12,11 @@ rest. Prints the distance between the two points (source units, decimetres) over
 on the vertices each case moves (at least a quarter of its largest motion), and the mean of
 the gap by height band: a gap that grows with height is a stretch of the fit along the body,
 which the expressions, moving a few vertices of the face, feel most.
+
+With ``--transfer`` it also transfers every case onto each target twice, through our binding
+and through the data's (each target vertex's point as above, then its closest point of the
+source's surface, given as ``Transfer(..., correspondence=...)``), and prints rel: how much of
+a target's error its binding accounts for.
 """
 
 from __future__ import annotations
@@ -20,11 +25,23 @@ import argparse
 import itertools
 
 import numpy as np
-from other_topology_targets import DATA, Blender, coarse_references, polygons_object, proxy_meshes
+from other_topology_targets import (
+    DATA,
+    Blender,
+    coarse_references,
+    polygons_object,
+    proxy_meshes,
+    rel,
+)
 
-from solver import Polygons
+from solver import Polygons, Transfer
 from solver.mesh_topology import polygon_mesh
-from solver.surface_correspondence import closest_points, find_correspondence
+from solver.surface_correspondence import (
+    Correspondence,
+    SurfaceBinding,
+    closest_points,
+    find_correspondence,
+)
 
 
 def stored_points(data, group: str, source: np.ndarray, proxy_vertices: np.ndarray, weights):
@@ -40,15 +57,19 @@ def stored_points(data, group: str, source: np.ndarray, proxy_vertices: np.ndarr
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--vertices", type=int, default=800)
+    parser.add_argument("--transfer", action="store_true", help="rel through both bindings")
     args = parser.parse_args()
     data = np.load(DATA / "makehuman_difftopo_dev.npz")
     source = data["S"].astype(np.float64)
     faces = Polygons(data["base_poly_sizes"], data["base_poly_indices"])
     source_triangles = polygon_mesh(faces, len(source)).triangles
     names = [str(n) for n in data["deform_names"]]
+    expression = [str(kind) != "pose" for kind in data["deform_kind"]]
+    deformed = data["Sd"].astype(np.float64)
+    means: dict[tuple[str, str, bool], list[float]] = {}
     blender = Blender()
     for group in (str(g) for g in data["group_names"]):
-        proxy, _, proxy_triangles, references, coarse, coarse_polys = proxy_meshes(
+        proxy, proxy_polys, proxy_triangles, references, coarse, coarse_polys = proxy_meshes(
             data, group, blender, args.vertices
         )
         coarse_faces = polygons_object(coarse_polys)
@@ -61,8 +82,10 @@ def main() -> None:
                        coarse_references(coarse, proxy, proxy_triangles, references),
                        stored_points(data, group, source, proxy_triangles[on], weights)),
         }  # fmt: skip
+        polygons = {"proxy": polygons_object(proxy_polys), "coarse": coarse_faces}
         for size, (target, triangles, shapes, truth) in targets.items():
-            ours = find_correspondence(source, source_triangles, target, triangles).binding
+            found = find_correspondence(source, source_triangles, target, triangles)
+            ours = found.binding
             gap = ours.read(source) - truth
             distance = np.linalg.norm(gap, axis=1)
             print(f"{group} {size} ({len(target)} vertices): gap median {np.median(distance):.3f}"
@@ -80,6 +103,30 @@ def main() -> None:
                 middle, largest = np.median(distance[moving]), distance[moving].max()
                 print(f"   {name:25s} {moving.sum():5d} moving: gap median {middle:.3f}, "
                       f"largest {largest:.3f}")  # fmt: skip
+            if not args.transfer:
+                continue
+            _, on_source, on_weights = closest_points(truth, source, source_triangles)
+            theirs = Correspondence(
+                SurfaceBinding(source_triangles[on_source], on_weights), found.distance, 0.0
+            )
+            for label, correspondence in (("our", found), ("the data's", theirs)):
+                pair = Transfer(
+                    source, target, faces, target_faces=polygons[size],
+                    correspondence=correspondence,
+                )  # fmt: skip
+                figures = [
+                    rel(pair.solve(shape).positions, reference, target, is_expression)
+                    for shape, reference, is_expression in zip(
+                        deformed, shapes, expression, strict=True
+                    )
+                ]
+                print(f"   transfer through {label} binding: "
+                      + " ".join(f"{f:.3f}" for f in figures))  # fmt: skip
+                for figure, is_expression in zip(figures, expression, strict=True):
+                    means.setdefault((size, label, is_expression), []).append(figure)
+    for (size, label, is_expression), figures in sorted(means.items()):
+        group = "expressions" if is_expression else "poses"
+        print(f"{size} through {label} binding, {group}: mean rel {np.mean(figures):.3f}")
 
 
 if __name__ == "__main__":
