@@ -62,15 +62,24 @@ def set_landmarks(
     vertices)), every one checked before any is written. Returns the groups' names."""
     require_mesh(source, "source")
     require_mesh(target, "target")
+    if landmarks and source == target:
+        raise BadOptionError(
+            f"Landmarks onto '{target.name}': the source and the target are one object"
+        )
     checked = []
+    named: dict[str, str] = {}
     for name, (source_vertices, target_vertices) in landmarks.items():
-        if source == target:
-            raise BadOptionError(f"Landmark '{name}': the source and the target are one object")
         if not isinstance(name, str) or not name.strip():
             raise BadOptionError(f"Landmark: expected a name, got {name!r}")
         group_name = name if name.startswith(LANDMARK_PREFIX) else LANDMARK_PREFIX + name
         if len(group_name) > 63:  # Blender cuts longer names, and the two could then differ
             raise BadOptionError(f"Landmark '{group_name}': a name of at most 63 characters")
+        if group_name in named:  # "Chin" and "LandmarkChin" are one group
+            raise BadOptionError(
+                f"Landmarks '{named[group_name]}' and '{name}': both are the vertex group "
+                f"'{group_name}'; give one of them another name"
+            )
+        named[group_name] = name
         ids = {
             ob: _vertex_ids(ob, v, group_name)
             for ob, v in ((source, source_vertices), (target, target_vertices))

@@ -150,6 +150,20 @@ def test_bad_landmark_indices_are_refused_by_name_and_nothing_is_written(
     assert {ob: [g.name for g in ob.vertex_groups] for ob in (source, target)} == before
 
 
+def test_two_landmark_names_that_are_one_group_are_refused_and_nothing_is_written(
+    api, turned_tubes
+):
+    # A landmark's group is its name with the prefix before it, unless it starts so.
+    source, target = turned_tubes
+    before = {ob: [g.name for g in ob.vertex_groups] for ob in (source, target)}
+    pairs = {"Chin": ([0], [0]), "LandmarkChin": ([1], [1])}
+    with pytest.raises(api.BadOptionError, match=r"'Chin' and 'LandmarkChin'.*'LandmarkChin'"):
+        api.set_landmarks(source, target, pairs)
+    assert {ob: [g.name for g in ob.vertex_groups] for ob in (source, target)} == before
+    with pytest.raises(api.BadOptionError, match="are one object"):
+        api.set_landmarks(source, source, {"Chin": ([0], [0])})
+
+
 def test_the_panel_says_a_target_has_its_own_topology_and_names_its_landmarks(scenes, turned_tubes):
     from types import SimpleNamespace
     from unittest.mock import MagicMock
