@@ -18,11 +18,11 @@ transferred three ways:
   triangulated: Surface Deform refuses to bind to the concave quads a Shrinkwrap leaves);
 - **Surface Deform on our fit**: the same bind, on the source as our registration fits it
   (``surface_correspondence.fit_onto``): the same correspondence as ours, Blender's transfer;
-- **ours with landmarks** (the full proxies only): ours, given ``--landmarks`` point landmarks
-  per expression where it moves most (farthest apart among the target vertices that move at
-  least half as much as the most), each paired with the source vertex the data's stored
-  binding weighs most: markers an artist would set on the lids, lips and brows. The stored
-  binding serves only to place them.
+- **ours with landmarks**: ours, given ``--landmarks`` point landmarks per expression where it
+  moves most (farthest apart among the target vertices that move at least half as much as the
+  most), each paired with the source vertex the data's stored binding weighs most (for a
+  coarse vertex, that of the proxy vertex nearest its point on the proxy): markers an artist
+  would set on the lids, lips and brows. The stored binding serves only to place them.
 
 A coarse target's references are the proxy's references read at the coarse vertices: each is
 bound to its closest point of the full proxy at rest (barycentric weights, plus its offset
@@ -165,16 +165,20 @@ class Blender:
         return out
 
 
-def landmarks(data, group: str, kinds: list[bool], per_expression: int) -> list:
-    """Point landmarks where the expressions move the target most (module docstring)."""
-    rest = data[f"{group}_T"].astype(np.float64)
-    stored = data[f"{group}_ref_vIdxs"]
+def stored_source_vertices(data, group: str) -> np.ndarray:
+    """(n,) for each proxy vertex, the source vertex the data's stored binding weighs most."""
     heaviest = np.argmax(data[f"{group}_weights"], axis=1)
+    return data[f"{group}_ref_vIdxs"][np.arange(len(heaviest)), heaviest]
+
+
+def landmarks(rest, shapes, kinds: list[bool], per_expression: int, source_vertex) -> list:
+    """Point landmarks where the expressions move the target (``rest``, its reference
+    ``shapes``) most (module docstring), each paired with its ``source_vertex``."""
     chosen: list[int] = []
-    for k, expression in enumerate(kinds):
+    for shape, expression in zip(shapes, kinds, strict=True):
         if not expression:
             continue
-        motion = np.linalg.norm(data[f"{group}_GT"][k] - rest, axis=1)
+        motion = np.linalg.norm(shape - rest, axis=1)
         moving = np.flatnonzero(motion >= 0.5 * motion.max())
         picked = [int(np.argmax(motion))]
         while len(picked) < min(per_expression, len(moving)):
@@ -183,7 +187,7 @@ def landmarks(data, group: str, kinds: list[bool], per_expression: int) -> list:
             )
             picked.append(int(moving[np.argmax(apart)]))
         chosen += [p for p in picked if p not in chosen]
-    return [(np.array([stored[b, heaviest[b]]]), np.array([b])) for b in chosen]
+    return [(np.array([source_vertex[b]]), np.array([b])) for b in chosen]
 
 
 def coarse_references(coarse, proxy, proxy_triangles, proxy_shapes) -> list[np.ndarray]:
@@ -232,15 +236,20 @@ def main() -> None:
         proxy, proxy_polys, proxy_triangles, references, coarse, coarse_polys = proxy_meshes(
             data, group, blender, args.vertices
         )
+        stored = stored_source_vertices(data, group)
+        # A coarse vertex's landmark partner: that of the proxy vertex nearest its point.
+        _, on, weights = closest_points(coarse, proxy, proxy_triangles)
+        nearest = proxy_triangles[on][np.arange(len(coarse)), np.argmax(weights, axis=1)]
         targets = {
-            "proxy": (proxy, proxy_polys, list(references)),
+            "proxy": (proxy, proxy_polys, list(references), stored),
             "coarse": (
                 coarse,
                 coarse_polys,
                 coarse_references(coarse, proxy, proxy_triangles, references),
+                stored[nearest],
             ),
         }
-        for size, (target, polys, refs) in targets.items():
+        for size, (target, polys, refs, source_vertex) in targets.items():
             target_polygons = polygons_object(polys)
             started = time.perf_counter()
             ours = Transfer(source, target, source_polygons, target_faces=target_polygons)
@@ -258,8 +267,8 @@ def main() -> None:
                 our_fit, offsets, source_triangles.tolist(), target, polys
             )
             routes = ROUTES
-            if size == "proxy" and args.landmarks:
-                marks = landmarks(data, group, kinds, args.landmarks)
+            if args.landmarks:
+                marks = landmarks(target, refs, kinds, args.landmarks, source_vertex)
                 marked = Transfer(
                     source,
                     target,

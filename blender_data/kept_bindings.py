@@ -37,7 +37,10 @@ def read_binding(target: bpy.types.Object, digest: str, n_source: int) -> Corres
         weights = np.array(kept["weights"], dtype=np.float64).reshape(n, 3)
         distance = np.array(kept["distance"], dtype=np.float64).reshape(n)
         folded = float(kept["folded_share"])
-        correspondence = Correspondence(SurfaceBinding(corners, weights), distance, folded)
+        landmarks = int(kept["landmarks"])
+        correspondence = Correspondence(
+            SurfaceBinding(corners, weights), distance, folded, landmarks
+        )
         check_correspondence(correspondence, n_source, n)
     except (KeyError, TypeError, ValueError):
         return None
@@ -53,4 +56,5 @@ def keep_binding(target: bpy.types.Object, digest: str, correspondence: Correspo
         "weights": binding.weights.astype(np.float64).ravel().tolist(),
         "distance": correspondence.distance.astype(np.float64).tolist(),
         "folded_share": float(correspondence.folded_share),
+        "landmarks": int(correspondence.landmarks),
     }

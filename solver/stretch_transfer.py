@@ -541,6 +541,13 @@ class Transfer:
                 "triangles folded there); in a face an expression can slide onto the part "
                 "next to it"
             )
+            if self.correspondence.wants_landmarks(self.n_source_vertices):
+                info.warnings.append(
+                    f"the target has {len(distance)} vertices to the source's "
+                    f"{self.n_source_vertices}: a feature of its face is a few of its vertices, "
+                    "which a binding from geometry alone can miss; landmarks on the lids, lips "
+                    "and brows hold them"
+                )
         info.seconds["total"] = time.perf_counter() - t_start
         return TransferResult(positions, info, guess)
 

@@ -62,13 +62,21 @@ FACING_COSINE = 0.5
 BEND_WEIGHT = 1.0
 # A landmark's pull against a surface point's (bench/results/other_topology_targets.md).
 LANDMARK_WEIGHT = 100.0
+# A target with fewer vertices than this share of its source's is coarse: its face's features
+# are a few vertices each, and a fit from geometry alone binds them millimetres off. Landmarks
+# fix most of it (bench/results/other_topology_targets.md: an 801-vertex copy of a 13.7k
+# proxy, expressions 0.669 without, 0.393 with 7-11 point landmarks; the proxies themselves
+# 0.276 and 0.215).
+COARSE_TARGET_SHARE = 0.25
 # The source does not cover the target when more than UNCOVERED_SHARE of the target's vertices
 # lie farther than FAR of the target's size from the fitted source (two parts where the source
 # has one), or more than OVERHANG_SHARE of the fitted source's vertices lie that far from the
 # target (a head stretched over a body). The proxies of a body meet neither (0.000 and 0.000);
 # two tubes under one gave 0.60 and 0.42, a head onto a body 0.002 and 0.055.
 FAR = 0.01
+# The share of the target's vertices that may lie FAR from the fitted source.
 UNCOVERED_SHARE = 0.05
+# The share of the fitted source's vertices that may lie FAR from the target.
 OVERHANG_SHARE = 0.02
 
 
@@ -96,13 +104,21 @@ class Correspondence:
     ``distance`` is each target vertex's distance to the fitted source, as a share of the
     target's size; ``folded_share`` the share of target triangles whose bound image on the
     source has under a hundredth of their area (many target vertices on one spot: the
-    transfer there is flat) or faces the other way.
+    transfer there is flat) or faces the other way; ``landmarks`` how many landmarks held the
+    fit.
     """
 
     binding: SurfaceBinding
     distance: np.ndarray
     folded_share: float
+    landmarks: int = 0
     seconds: float = 0.0
+
+    def wants_landmarks(self, n_source: int) -> bool:
+        """Whether the target is coarse against its source of ``n_source`` vertices
+        (:data:`COARSE_TARGET_SHARE`) and no landmark held its fit: a feature of its face is
+        then a few vertices, which geometry alone binds millimetres off."""
+        return self.landmarks == 0 and len(self.distance) < COARSE_TARGET_SHARE * n_source
 
 
 Landmarks = Sequence[tuple[np.ndarray, np.ndarray]]
@@ -140,6 +156,11 @@ def check_correspondence(correspondence, n_source: int, n_target: int) -> None:
         )
     if not np.all(np.isfinite(binding.weights)):
         raise ValueError("correspondence.binding.weights: expected finite weights")
+    landmarks = correspondence.landmarks
+    if not isinstance(landmarks, int | np.integer) or landmarks < 0:
+        raise ValueError(
+            f"correspondence.landmarks: expected a count of landmarks, got {landmarks!r}"
+        )
 
 
 def check_landmarks(landmarks, n_source: int, n_target: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -213,7 +234,7 @@ def find_correspondence(
         )
     binding = SurfaceBinding(source_triangles[triangle], weights)
     folded = _folded_share(binding, source, target, target_triangles)
-    return Correspondence(binding, distance, folded)
+    return Correspondence(binding, distance, folded, len(landmarks))
 
 
 def fit_onto(

@@ -225,6 +225,14 @@ def test_the_binding_is_kept_with_the_target_and_found_again_only_when_its_input
     api.transfer_shape_key(source, "Bend", target, other_topology=True, replace=True)
     assert np.array_equal(scenes.key_positions(target, "Bend"), first)
     assert np.array_equal(np.array(target[name]["corners"]), corners)
+    # One kept without the count of landmarks that held it (an older one) is found again too.
+    assert target[name]["landmarks"] == 0
+    del target[name]["landmarks"]
+    target[name]["weights"] = weights[:, ::-1].ravel().tolist()
+    api.clear_cache()
+    api.transfer_shape_key(source, "Bend", target, other_topology=True, replace=True)
+    assert np.array_equal(scenes.key_positions(target, "Bend"), first)
+    assert target[name]["landmarks"] == 0
     # The target moved: its binding is found again and kept under another digest.
     target.location.x += 0.25
     scenes.bpy.context.view_layer.update()

@@ -55,6 +55,24 @@ def test_a_target_crowding_its_vertices_at_one_end_is_bound_where_it_lies():
     assert np.median(gap) < 0.01 and gap.max() < 0.1  # the tube is 4 long, 1 across
 
 
+def test_a_coarse_target_without_landmarks_says_they_would_hold_its_features():
+    # A coarse target's face features are a few vertices, which a binding from geometry alone
+    # misses by millimetres; landmarks fix most of it, and the result says so.
+    source, faces = tube(40, 24)
+    deformed = bend(source, np.radians(40), 1.5, 2.5)
+
+    def says_landmarks(target, target_faces, **marks):
+        t = Transfer(source, target, faces, target_faces=target_faces, **marks)
+        return any("landmarks on the lids" in w for w in t.solve(deformed).info.warnings)
+
+    coarse, coarse_faces = tube(9, 8)  # 74 vertices to the source's 962
+    assert says_landmarks(coarse, coarse_faces)
+    # The first and last vertices of both tubes: one end's ring start, the other's.
+    ends = [(np.array([0]), np.array([0])), (np.array([961]), np.array([73]))]
+    assert not says_landmarks(coarse, coarse_faces, landmarks=ends)
+    assert not says_landmarks(*tube(31, 17))  # 529 vertices: not coarse
+
+
 def transfer_info_of_same_topology(source, faces):
     return Transfer(source, source * 1.1, faces).solve(source).info
 
