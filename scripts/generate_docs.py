@@ -236,6 +236,8 @@ FRAME_CONSTANTS = (
         (
             "SMOOTHING_LENGTH",
             "DEAD_ZONE_DEGREES",
+            "BUILD_TURN_SHARE",
+            "DEAD_ZONE_FLOOR_DEGREES",
             "DIFFUSION_EDGES_PER_LENGTH",
             "PROBE_EDGES_PER_LENGTH",
             "PROBE_MARGIN_DEGREES",

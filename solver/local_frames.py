@@ -18,9 +18,12 @@ a limb's width those tilts average out and what remains is how the limb as a who
 Two bodies of different build also hold their limbs a few degrees apart when they stand in the
 same pose (a heavier torso holds the arms further out). No transfer can tell that from a pose
 from the two rest shapes alone; the world-axis transfer is exact when the poses match, so
-rotations below a dead zone count as none and the turn is restored smoothly above it
-(:data:`DEAD_ZONE_DEGREES`). A target turned nowhere by as much as the dead zone's lower end
-after that counts as standing in the source's pose, and gets the plain world-axis transfer to
+rotations below a dead zone count as none and the turn is restored smoothly above it. Each
+pair's dead zone starts where its builds' difference ends, a few times the turn most of its
+surface shows (:func:`pair_dead_zone`; :data:`DEAD_ZONE_DEGREES` caps it): a limb held 12
+degrees apart counts as turned on a body of the source's build, and partly as build on one
+whose surface reads 5 degrees off. A target turned nowhere by as much as the dead zone's lower
+end after that counts as standing in the source's pose, and gets the plain world-axis transfer to
 the bit; so does every part of another target whose rotation stays in the dead zone.
 
 ``docs/benchmarks.md`` ("Coordinate invariance") has the measurements behind the smoothing
@@ -45,7 +48,14 @@ from .sparse_factorization import FactorizedSPD
 SMOOTHING_LENGTH = 0.07
 # Rotations (of the smoothed field) below the first angle are read as differences of build and
 # dropped; above the second they are kept whole; between, the angle is scaled by a smoothstep.
+# The most the dead zone starts at, and its width: a pair's own zone may start lower.
 DEAD_ZONE_DEGREES = (10.0, 20.0)
+# A pair's dead zone starts at this many times the turn its surface shows at the median (by
+# area): two bodies that stand alike differ there by their builds alone (0.35 degrees between
+# two MakeHuman bodies, 5.3 between another two), and a rig's turn stands out above it.
+BUILD_TURN_SHARE = 1.5
+# The lowest a pair's dead zone starts at: below it a turn is too small to tell from a build's.
+DEAD_ZONE_FLOOR_DEGREES = 3.0
 # The fine diffusion is solved on the coarsest level with this many edges per diffusion length.
 DIFFUSION_EDGES_PER_LENGTH = 8.0
 # The probe for a target that is turned nowhere is read on the coarsest level with this many
@@ -122,6 +132,24 @@ def largest_dropped_angle(dead_zone_degrees: tuple[float, float]) -> float:
     return below
 
 
+def pair_dead_zone(
+    rotations: np.ndarray, mass: np.ndarray, dead_zone_degrees: tuple[float, float]
+) -> tuple[float, float]:
+    """The dead zone of one pair: starting at :data:`BUILD_TURN_SHARE` times the area-median
+    angle of ``rotations`` (weighted by ``mass``), within :data:`DEAD_ZONE_FLOOR_DEGREES` and
+    ``dead_zone_degrees``'s start, as wide as ``dead_zone_degrees``."""
+    low, high = dead_zone_degrees
+    angles = np.degrees(rotation_angles(rotations))
+    total = float(mass.sum())
+    if total <= 0 or not len(angles):
+        return low, high
+    order = np.argsort(angles, kind="stable")
+    middle = np.searchsorted(np.cumsum(mass[order]), 0.5 * total)
+    median = float(angles[order[min(middle, len(order) - 1)]])
+    start = min(max(BUILD_TURN_SHARE * median, DEAD_ZONE_FLOOR_DEGREES), low)
+    return start, start + (high - low)
+
+
 def dead_zone_factor(angle: np.ndarray, dead_zone_degrees: tuple[float, float]) -> np.ndarray:
     """Share of each angle that is kept: 0 below the dead zone, 1 above, a smoothstep between."""
     low, high = np.radians(dead_zone_degrees[0]), np.radians(dead_zone_degrees[1])
@@ -183,8 +211,9 @@ def rest_rotation_field(
         coarse_vertex, coarse_mass = smoothed_rotations(
             coarse_source, coarse_target, tri, coarse_gradient, coarse_gradient.laplacian(), length
         )
-        probe_base = bulk_rotation(coarse_vertex, coarse_mass, np.radians(dead_zone_degrees[0]))
-        limit = largest_dropped_angle(dead_zone_degrees) - np.radians(PROBE_MARGIN_DEGREES)
+        zone = pair_dead_zone(coarse_vertex, coarse_mass, dead_zone_degrees)
+        probe_base = bulk_rotation(coarse_vertex, coarse_mass, np.radians(zone[0]))
+        limit = largest_dropped_angle(zone) - np.radians(PROBE_MARGIN_DEGREES)
         if probe_base is None and rotation_angles(coarse_vertex).max(initial=0.0) < limit:
             return unturned_field(len(target_rest), len(triangles), length)
     chosen = coarse_level(levels, target_rest, length, DIFFUSION_EDGES_PER_LENGTH)
@@ -197,12 +226,13 @@ def rest_rotation_field(
         length,
         space=None if chosen is None else prolongation_to(levels, chosen),
     )
-    base = bulk_rotation(vertex, mass, np.radians(dead_zone_degrees[0]))
+    zone = pair_dead_zone(vertex, mass, dead_zone_degrees)
+    base = bulk_rotation(vertex, mass, np.radians(zone[0]))
     if base is not None:
         vertex = vertex @ base.T
     angle = rotation_angles(vertex)
-    keep = dead_zone_factor(angle, dead_zone_degrees)
-    if base is None and (keep * angle).max(initial=0.0) < np.radians(dead_zone_degrees[0]):
+    keep = dead_zone_factor(angle, zone)
+    if base is None and (keep * angle).max(initial=0.0) < np.radians(zone[0]):
         # Turned nowhere by as much as the dead zone's start, the target stands as the source
         # does: what turn there is, is its build.
         return unturned_field(len(target_rest), len(triangles), length)

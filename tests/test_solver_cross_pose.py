@@ -134,6 +134,37 @@ def test_a_target_in_the_sources_pose_gets_the_world_axis_transfer_to_the_bit():
     assert np.array_equal(result.positions, world.solve(case.source_deformed).positions)
 
 
+def test_a_pairs_dead_zone_starts_above_the_turn_most_of_its_surface_shows():
+    """Two builds standing alike differ by the turn their surface shows at the median (by
+    area): the dead zone starts a little above it, within its floor and its cap."""
+    from solver.local_frames import (
+        BUILD_TURN_SHARE,
+        DEAD_ZONE_DEGREES,
+        DEAD_ZONE_FLOOR_DEGREES,
+        pair_dead_zone,
+    )
+
+    def about_z(degrees):
+        a = np.radians(np.asarray(degrees, dtype=float))
+        r = np.zeros((len(a), 3, 3))
+        r[:, 0, 0] = r[:, 1, 1] = np.cos(a)
+        r[:, 0, 1], r[:, 1, 0], r[:, 2, 2] = -np.sin(a), np.sin(a), 1.0
+        return r
+
+    width = DEAD_ZONE_DEGREES[1] - DEAD_ZONE_DEGREES[0]
+    arms = [12.0] * 10
+    alike = pair_dead_zone(about_z([0.3] * 90 + arms), np.ones(100), DEAD_ZONE_DEGREES)
+    assert alike == pytest.approx((DEAD_ZONE_FLOOR_DEGREES, DEAD_ZONE_FLOOR_DEGREES + width))
+    apart = pair_dead_zone(about_z([5.0] * 90 + arms), np.ones(100), DEAD_ZONE_DEGREES)
+    assert apart[0] == pytest.approx(BUILD_TURN_SHARE * 5.0) and apart[0] < 12.0
+    turned = pair_dead_zone(about_z([30.0] * 80 + [0.0] * 20), np.ones(100), DEAD_ZONE_DEGREES)
+    assert turned == pytest.approx(DEAD_ZONE_DEGREES)
+    # By area, not by vertex: a few heavy vertices turned 6 degrees are most of the surface.
+    mass = np.r_[np.ones(90), np.full(10, 20.0)]
+    heavy = pair_dead_zone(about_z([0.0] * 90 + [6.0] * 10), mass, DEAD_ZONE_DEGREES)
+    assert heavy[0] == pytest.approx(BUILD_TURN_SHARE * 6.0)
+
+
 def test_a_turned_target_is_still_an_exact_similarity():
     """A target that is the source turned, moved and scaled gets the deformation turned."""
     case = cross_pose_limb_case(2000)

@@ -2,10 +2,10 @@
 """Targets in rest poses no data set has, posed with MakeHuman's rig (bench/rig_families.py).
 
 Each test asserts what a coordinate-invariant transfer must give on one of the three families
-the target frames still get wrong (issue 18): the source bending above a short turned part,
-most of the target turned, a turn of about 12 degrees. They fail on today's frames and are
-marked so, strictly: one that starts passing fails the suite until its mark is taken off. A
-family case the frames get right is the control that the cases themselves are sound.
+the target frames got wrong (issue 18): the source bending above a short turned part, most of
+the target turned, a turn of about 12 degrees. Those that still fail are marked so, strictly:
+one that starts passing fails the suite until its mark is taken off. A family case the frames
+get right is the control that the cases themselves are sound.
 """
 
 import pytest
@@ -21,10 +21,10 @@ pytestmark = [
 ]
 
 
-def family_case(target_pose: str, source_pose: str) -> TransferCase:
-    """Body 0 bent by ``source_pose`` onto body 1 standing in ``target_pose``."""
+def family_case(target_pose: str, source_pose: str, target: int = 1) -> TransferCase:
+    """Body 0 bent by ``source_pose`` onto body ``target`` standing in ``target_pose``."""
     (case,) = family_cases(
-        targets=(1,),
+        targets=(target,),
         target_poses={target_pose: TARGET_POSES[target_pose]},
         source_poses={source_pose: SOURCE_POSES[source_pose]},
     )
@@ -62,7 +62,16 @@ def test_a_torso_bent_sideways_on_a_twisted_torso_bends_about_the_targets_own_sp
     assert ours <= bar(world)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 18, family 3: a 12-degree turn is dropped")
 def test_an_elbow_on_arms_held_12_degrees_lower_bends_about_the_targets_own_elbow():
+    # Body 1 stands as body 0 does within a third of a degree (the median of its surface), so
+    # its dead zone starts at 3 degrees and the arms' 12 are kept.
     ours, _ = errors(family_case("arms_60_below", "elbow"))
     assert ours <= 0.05  # the family's mean goal; the same-pose control gives 0.0024
+
+
+@pytest.mark.xfail(strict=True, reason="issue 18, family 3: a build 5 degrees apart")
+def test_an_elbow_on_arms_12_degrees_lower_on_a_body_of_another_build():
+    # Body 2's surface reads 5 degrees off body 0's where both stand alike: its dead zone
+    # starts at 8 degrees, and the arms' 12 are kept only in part.
+    ours, _ = errors(family_case("arms_60_below", "elbow", target=2))
+    assert ours <= 0.05
