@@ -22,9 +22,10 @@ rotations below a dead zone count as none and the turn is restored smoothly abov
 pair's dead zone starts where its builds' difference ends, a few times the turn most of its
 surface shows (:func:`pair_dead_zone`; :data:`DEAD_ZONE_DEGREES` caps it): a limb held 12
 degrees apart counts as turned on a body of the source's build, and partly as build on one
-whose surface reads 5 degrees off. A target turned nowhere by as much as the dead zone's lower
-end after that counts as standing in the source's pose, and gets the plain world-axis transfer to
-the bit; so does every part of another target whose rotation stays in the dead zone.
+whose surface reads 5 degrees off. A target that keeps no turn of as much as the shipped
+zone's start (:data:`DEAD_ZONE_DEGREES`) counts as standing in the source's pose, and gets the
+plain world-axis transfer to the bit; so does every part of another target whose rotation
+stays in its dead zone.
 
 ``docs/benchmarks.md`` ("Coordinate invariance") has the measurements behind the smoothing
 length and the dead zone, and the other variants that were tried.
@@ -120,15 +121,15 @@ def diffusion_length(
     return smoothing_length * float(np.sqrt(gradient.area.sum()))
 
 
-def largest_dropped_angle(dead_zone_degrees: tuple[float, float]) -> float:
-    """The angle (radians) below which a turn keeps less than the dead zone's lower end: a
-    target turned nowhere by more counts as unturned as a whole."""
+def largest_dropped_angle(dead_zone_degrees: tuple[float, float], unturned: float) -> float:
+    """The angle (radians) below which a turn keeps less than ``unturned`` (radians, at least
+    the dead zone's lower end): a target turned nowhere by more counts as unturned as a whole."""
     low, high = np.radians(dead_zone_degrees[0]), np.radians(dead_zone_degrees[1])
-    below, above = low, max(high, low)
+    below, above = max(low, unturned), max(high, low, unturned)
     for _ in range(60):  # bisection: the kept angle grows with the angle above the dead zone
         middle = 0.5 * (below + above)
         kept = middle * float(dead_zone_factor(np.array([middle]), dead_zone_degrees)[0])
-        below, above = (middle, above) if kept < low else (below, middle)
+        below, above = (middle, above) if kept < unturned else (below, middle)
     return below
 
 
@@ -197,6 +198,10 @@ def rest_rotation_field(
     """
     length = diffusion_length(gradient, smoothing_length)
     levels = list(hierarchy)
+    # A target whose kept turn stays below this everywhere stands as the source does: the
+    # most the dead zone starts at, whatever the pair's own zone (a part a heavier build holds
+    # further out keeps a little of its turn, and that is not a pose).
+    unturned = np.radians(dead_zone_degrees[0])
     # A target in the source's own pose (the common case) has no part turned by as much as
     # the dead zone: a coarse level that still resolves the diffusion length shows that for a
     # fraction of the fine solve's cost, and the fine solve is skipped.
@@ -213,7 +218,7 @@ def rest_rotation_field(
         )
         zone = pair_dead_zone(coarse_vertex, coarse_mass, dead_zone_degrees)
         probe_base = bulk_rotation(coarse_vertex, coarse_mass, np.radians(zone[0]))
-        limit = largest_dropped_angle(zone) - np.radians(PROBE_MARGIN_DEGREES)
+        limit = largest_dropped_angle(zone, unturned) - np.radians(PROBE_MARGIN_DEGREES)
         if probe_base is None and rotation_angles(coarse_vertex).max(initial=0.0) < limit:
             return unturned_field(len(target_rest), len(triangles), length)
     chosen = coarse_level(levels, target_rest, length, DIFFUSION_EDGES_PER_LENGTH)
@@ -232,7 +237,7 @@ def rest_rotation_field(
         vertex = vertex @ base.T
     angle = rotation_angles(vertex)
     keep = dead_zone_factor(angle, zone)
-    if base is None and (keep * angle).max(initial=0.0) < np.radians(zone[0]):
+    if base is None and (keep * angle).max(initial=0.0) < unturned:
         # Turned nowhere by as much as the dead zone's start, the target stands as the source
         # does: what turn there is, is its build.
         return unturned_field(len(target_rest), len(triangles), length)
