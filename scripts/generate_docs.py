@@ -238,6 +238,7 @@ FRAME_CONSTANTS = (
             "DEAD_ZONE_DEGREES",
             "BUILD_TURN_SHARE",
             "DEAD_ZONE_FLOOR_DEGREES",
+            "TURNED_AREA_SHARE",
             "DIFFUSION_EDGES_PER_LENGTH",
             "PROBE_EDGES_PER_LENGTH",
             "PROBE_MARGIN_DEGREES",

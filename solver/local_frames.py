@@ -57,6 +57,11 @@ DEAD_ZONE_DEGREES = (10.0, 20.0)
 BUILD_TURN_SHARE = 1.5
 # The lowest a pair's dead zone starts at: below it a turn is too small to tell from a build's.
 DEAD_ZONE_FLOOR_DEGREES = 3.0
+# A target that keeps no turn of DEAD_ZONE_DEGREES' start through the shipped zone counts as
+# turned through its pair's own zone only where at least this share of its surface (by area)
+# keeps that much: a limb held 12 degrees apart is a tenth of a body, what a build 5 degrees
+# off keeps that high is a two-hundredth (MakeHuman's bodies 0 and 2 in one pose).
+TURNED_AREA_SHARE = 0.02
 # The fine diffusion is solved on the coarsest level with this many edges per diffusion length.
 DIFFUSION_EDGES_PER_LENGTH = 8.0
 # The probe for a target that is turned nowhere is read on the coarsest level with this many
@@ -218,8 +223,15 @@ def rest_rotation_field(
         )
         zone = pair_dead_zone(coarse_vertex, coarse_mass, dead_zone_degrees)
         probe_base = bulk_rotation(coarse_vertex, coarse_mass, np.radians(zone[0]))
-        limit = largest_dropped_angle(zone, unturned) - np.radians(PROBE_MARGIN_DEGREES)
-        if probe_base is None and rotation_angles(coarse_vertex).max(initial=0.0) < limit:
+        margin = np.radians(PROBE_MARGIN_DEGREES)
+        limit = largest_dropped_angle(dead_zone_degrees, unturned) - margin
+        coarse_angle = rotation_angles(coarse_vertex)
+        kept = dead_zone_factor(coarse_angle, zone) * coarse_angle
+        if (
+            probe_base is None
+            and coarse_angle.max(initial=0.0) < limit
+            and not _turned_area(kept, coarse_mass, unturned - margin)
+        ):
             return unturned_field(len(target_rest), len(triangles), length)
     chosen = coarse_level(levels, target_rest, length, DIFFUSION_EDGES_PER_LENGTH)
     vertex, mass = smoothed_rotations(
@@ -237,7 +249,12 @@ def rest_rotation_field(
         vertex = vertex @ base.T
     angle = rotation_angles(vertex)
     keep = dead_zone_factor(angle, zone)
-    if base is None and (keep * angle).max(initial=0.0) < unturned:
+    shipped = dead_zone_factor(angle, dead_zone_degrees) * angle
+    if (
+        base is None
+        and shipped.max(initial=0.0) < unturned
+        and not _turned_area(keep * angle, mass, unturned)
+    ):
         # Turned nowhere by as much as the dead zone's start, the target stands as the source
         # does: what turn there is, is its build.
         return unturned_field(len(target_rest), len(triangles), length)
@@ -252,6 +269,12 @@ def rest_rotation_field(
         triangle[triangle_turned] = polar_rotations(vertex[triangles[triangle_turned]].sum(axis=1))
     degrees = np.degrees(keep * angle)
     return RotationField(vertex, triangle, vertex_turned, triangle_turned, degrees, length)
+
+
+def _turned_area(kept: np.ndarray, mass: np.ndarray, at_least: float) -> bool:
+    """Whether :data:`TURNED_AREA_SHARE` of the surface (``mass``) keeps a turn (``kept``,
+    radians) of ``at_least``."""
+    return float(mass[kept >= at_least].sum()) >= TURNED_AREA_SHARE * float(mass.sum())
 
 
 def bulk_rotation(rotations: np.ndarray, mass: np.ndarray, within: float) -> np.ndarray | None:

@@ -8,8 +8,9 @@ one that starts passing fails the suite until its mark is taken off. A family ca
 get right is the control that the cases themselves are sound.
 """
 
+import numpy as np
 import pytest
-from cases import Rig
+from cases import Rig, makehuman
 from procedural_meshes import TransferCase
 from rig_families import SOURCE_POSES, TARGET_POSES, family_cases
 
@@ -69,9 +70,21 @@ def test_an_elbow_on_arms_held_12_degrees_lower_bends_about_the_targets_own_elbo
     assert ours <= 0.05  # the family's mean goal; the same-pose control gives 0.0024
 
 
+def test_a_body_of_another_build_in_the_sources_pose_stands_unturned():
+    # Body 2 stands as body 0 does; its build keeps 10 degrees or more on a two-hundredth of
+    # its surface through its own dead zone, which is build, not a pose: the world-axis
+    # transfer to the bit, without the frames' cost.
+    (case,) = [c for c in makehuman(targets=(2,), expressions=False) if "walk" in c.name]
+    local = Transfer(case.source_rest, case.target_rest, case.faces).solve(case.source_deformed)
+    assert local.info.turned_triangles == 0
+    world = Transfer(case.source_rest, case.target_rest, case.faces, frames="world")
+    assert np.array_equal(local.positions, world.solve(case.source_deformed).positions)
+
+
 @pytest.mark.xfail(strict=True, reason="issue 18, family 3: a build 5 degrees apart")
 def test_an_elbow_on_arms_12_degrees_lower_on_a_body_of_another_build():
     # Body 2's surface reads 5 degrees off body 0's where both stand alike: its dead zone
-    # starts at 8 degrees, and the arms' 12 are kept only in part.
+    # starts at 8 degrees, and what it keeps of the arms' 12 covers too little of the body
+    # for the target to count as turned.
     ours, _ = errors(family_case("arms_60_below", "elbow", target=2))
     assert ours <= 0.05
