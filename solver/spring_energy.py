@@ -70,8 +70,19 @@ class FreeLayout:
         a, b = pairs[:, 0], pairs[:, 1]
         self.spring_index = np.flatnonzero(free[a] | free[b])  # others are constant
         a, b = a[self.spring_index], b[self.spring_index]
-        nf = len(self.free_index)
-        self.incidence = _incidence(column[a], column[b], nf)
+        s, nf = len(a), len(self.free_index)
+        rows, cols, vals = [], [], []
+        for end, sign in ((a, 1.0), (b, -1.0)):
+            f = free[end]
+            rows.append(np.flatnonzero(f))
+            cols.append(column[end[f]])
+            vals.append(np.full(int(f.sum()), sign))
+        # Through SciPy's own constructor: built row by row instead (the same matrix, bit for
+        # bit, a third of a millisecond sooner), a Ratio slider's worker solve kept the UI
+        # thread from running for its whole 30-60 ms (bench/bench_ratio_slider.py, "UI gap").
+        self.incidence = sp.csr_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(s, nf)
+        )
         self.incidence_t = self.incidence.T.tocsr()
         fixed = np.asarray(fixed_positions, dtype=np.float64)
         self.fixed_positions = fixed
@@ -150,26 +161,6 @@ class FreeLayout:
             vals.append(np.full(nf, diagonal_shift * diagonal / nf))
         rows, cols, vals = (np.concatenate(x) for x in (rows, cols, vals))
         return sp.csc_matrix((vals, (rows, cols)), shape=(nf, nf))
-
-
-def _incidence(first: np.ndarray, second: np.ndarray, n_free: int) -> sp.csr_matrix:
-    """(s, f) ``D`` with ``D x = x_first - x_second`` over the free ends (columns, -1 for a
-    fixed end), built row by row in canonical form: a spring has one or two entries, so the
-    rows need no sorting pass."""
-    free_first, free_second = first >= 0, second >= 0
-    both = free_first & free_second
-    indptr = np.zeros(len(first) + 1, dtype=np.int64)
-    np.cumsum(free_first.astype(np.int64) + free_second, out=indptr[1:])
-    # Each row's lower column first, as a sorted row has it.
-    first_lower = np.where(both, first < second, free_first)
-    indices = np.empty(indptr[-1], dtype=np.int64)
-    data = np.empty(indptr[-1])
-    start = indptr[:-1]
-    indices[start] = np.where(first_lower, first, second)
-    data[start] = np.where(first_lower, 1.0, -1.0)
-    indices[start[both] + 1] = np.where(first_lower[both], second[both], first[both])
-    data[start[both] + 1] = np.where(first_lower[both], -1.0, 1.0)
-    return sp.csr_matrix((data, indices, indptr), shape=(len(first), n_free))
 
 
 @dataclass(frozen=True)
