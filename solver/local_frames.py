@@ -192,7 +192,10 @@ def rest_rotation_field(
     smoothing_length : float
         Diffusion length as a fraction of ``sqrt(area)``; 0 keeps each vertex's own mean.
     dead_zone_degrees : (low, high)
-        See :func:`dead_zone_factor`.
+        The shipped dead zone (:func:`dead_zone_factor`): the most the pair's own zone starts
+        at (:func:`pair_dead_zone`), its width, and the turn a target must keep through it,
+        or through its own zone on :data:`TURNED_AREA_SHARE` of its surface, to count as
+        turned at all.
     hierarchy : list of CoarseLevel, optional
         The target's mesh hierarchy: on a mesh fine enough that a coarse level still resolves
         the diffusion length (:func:`coarse_level`), the diffusion is solved in that
