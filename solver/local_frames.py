@@ -126,15 +126,15 @@ def diffusion_length(
     return smoothing_length * float(np.sqrt(gradient.area.sum()))
 
 
-def largest_dropped_angle(dead_zone_degrees: tuple[float, float], unturned: float) -> float:
-    """The angle (radians) below which a turn keeps less than ``unturned`` (radians, at least
-    the dead zone's lower end): a target turned nowhere by more counts as unturned as a whole."""
+def largest_dropped_angle(dead_zone_degrees: tuple[float, float]) -> float:
+    """The angle (radians) below which a turn keeps less than the dead zone's lower end: a
+    target turned nowhere by more counts as unturned as a whole."""
     low, high = np.radians(dead_zone_degrees[0]), np.radians(dead_zone_degrees[1])
-    below, above = max(low, unturned), max(high, low, unturned)
+    below, above = low, max(high, low)
     for _ in range(60):  # bisection: the kept angle grows with the angle above the dead zone
         middle = 0.5 * (below + above)
         kept = middle * float(dead_zone_factor(np.array([middle]), dead_zone_degrees)[0])
-        below, above = (middle, above) if kept < unturned else (below, middle)
+        below, above = (middle, above) if kept < low else (below, middle)
     return below
 
 
@@ -227,7 +227,7 @@ def rest_rotation_field(
         zone = pair_dead_zone(coarse_vertex, coarse_mass, dead_zone_degrees)
         probe_base = bulk_rotation(coarse_vertex, coarse_mass, np.radians(zone[0]))
         margin = np.radians(PROBE_MARGIN_DEGREES)
-        limit = largest_dropped_angle(dead_zone_degrees, unturned) - margin
+        limit = largest_dropped_angle(dead_zone_degrees) - margin
         coarse_angle = rotation_angles(coarse_vertex)
         kept = dead_zone_factor(coarse_angle, zone) * coarse_angle
         if (

@@ -77,9 +77,9 @@ class FreeLayout:
             rows.append(np.flatnonzero(f))
             cols.append(column[end[f]])
             vals.append(np.full(int(f.sum()), sign))
-        # Through SciPy's own constructor: built row by row instead (the same matrix, bit for
-        # bit, a third of a millisecond sooner), a Ratio slider's worker solve kept the UI
-        # thread from running for its whole 30-60 ms (bench/bench_ratio_slider.py, "UI gap").
+        # SciPy's own constructor, not a canonical build by hand: the same matrix built that
+        # way kept a Ratio slider's worker from letting the UI thread run (docs/benchmarks.md,
+        # "What the springs cost").
         self.incidence = sp.csr_matrix(
             (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(s, nf)
         )
@@ -148,12 +148,11 @@ class FreeLayout:
         vals = [w[free_a], w[free_b], -w[both], -w[both]]
         diagonal = float(vals[0].sum() + vals[1].sum())
         if self.quad is not None and quad_weight:
-            quad = self.quad
-            quad_rows = np.repeat(np.arange(quad.shape[0]), np.diff(quad.indptr))
-            rows.append(quad_rows)
-            cols.append(quad.indices)
+            quad = self.quad.tocoo()
+            rows.append(quad.row)
+            cols.append(quad.col)
             vals.append(quad_weight * quad.data)
-            diagonal += float(vals[-1][quad_rows == quad.indices].sum())
+            diagonal += float(vals[-1][quad.row == quad.col].sum())
         nf = self.n_free
         if diagonal_shift and nf:
             rows.append(np.arange(nf))
